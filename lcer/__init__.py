@@ -1,0 +1,8 @@
+"""lcer: Local Cluster Experience Replay replay buffers for Stable-Baselines3 and SBX."""
+
+from lcer.buffers.lcer import LCERReplayBuffer
+from lcer.buffers.nmer import NMERReplayBuffer
+from lcer.termination import termination_fn_for
+
+__all__ = ["LCERReplayBuffer", "NMERReplayBuffer", "termination_fn_for"]
+__version__ = "0.1.0"

@@ -1,0 +1,256 @@
+"""Shared machinery of the mixup buffers: SB3 ``ReplayBuffer`` storage, update schedule,
+z-space statistics, synthetic-sample assembly and termination recompute.
+
+Subclasses implement two hooks: ``_update_model(new_slots)`` (the cluster or neighbourhood
+update) and ``_synthesize(slots)`` (the mixup partners). Everything else, including the
+uniform fallback before the first fit, lives here once.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from abc import abstractmethod
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+from stable_baselines3.common.vec_env import VecNormalize
+
+from lcer.buffers.mixup import Transitions
+from lcer.clustering import RunningZScore
+from lcer.termination import TerminationFn, termination_fn_for
+
+
+def _discover_env_id(max_depth: int = 10) -> str | None:
+    """The env id of the SB3/SBX agent that is constructing this buffer, if any.
+
+    SB3 and SBX build the buffer inside ``_setup_model`` without passing the env; walking up
+    to that frame lets ``replay_buffer_class=`` alone pick the known termination function.
+    """
+    from stable_baselines3.common.base_class import BaseAlgorithm
+
+    frame = sys._getframe(2)
+    for _ in range(max_depth):
+        if frame is None:
+            return None
+        owner = frame.f_locals.get("self")
+        if isinstance(owner, BaseAlgorithm) and owner.env is not None:
+            spec = owner.env.get_attr("spec", indices=[0])[0]
+            return None if spec is None else spec.id
+        frame = frame.f_back
+    return None
+
+
+class MixupReplayBuffer(ReplayBuffer):
+    """An SB3 ``ReplayBuffer`` whose ``sample`` returns mixup-interpolated transitions.
+
+    :param termination_fn: ``fn(obs, action, next_obs) -> bool array``, or a gymnasium env id
+        whose known function is used (see :mod:`lcer.termination`). ``None`` takes the id of
+        the SB3/SBX agent that builds the buffer; without one it is a ``ValueError``.
+    :param update_every: also run the cluster update every this many stored transitions
+        (all envs counted); ``None`` updates only at episode ends, as in the thesis.
+    :param seed: seed of the buffer's own generator (sampling, mixup, subsampling). ``None``
+        draws it from numpy's global state, which SB3's ``seed=`` has already seeded.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        termination_fn: str | TerminationFn | None = None,
+        update_every: int | None = None,
+        seed: int | None = None,
+    ) -> None:
+        for name, space in (
+            ("observation_space", observation_space),
+            ("action_space", action_space),
+        ):
+            if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+                raise ValueError(
+                    f"{name}: {type(self).__name__} needs a 1-D gymnasium Box, got {space!r}"
+                )
+        if optimize_memory_usage:
+            raise ValueError(
+                f"optimize_memory_usage: not supported by {type(self).__name__} "
+                "(synthetic next states need the stored next_observations)"
+            )
+        if update_every is not None and update_every < 1:
+            raise ValueError(f"update_every must be a positive integer or None, got {update_every}")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=False,
+            handle_timeout_termination=handle_timeout_termination,
+        )
+        self.termination_fn = self._resolve_termination(termination_fn, observation_space)
+        self.update_every = update_every
+        # SB3 seeds numpy's global state before building the buffer: inherit it
+        self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
+        self.rng = np.random.default_rng(self.seed)
+        obs_dim, act_dim = observation_space.shape[0], self.action_dim
+        self.obs_dim, self.z_dim = obs_dim, obs_dim + act_dim
+        self.zscore = RunningZScore(self.z_dim)
+        self.action_low = action_space.low.astype(self.actions.dtype)
+        self.action_high = action_space.high.astype(self.actions.dtype)
+        self._pending_rows: list[int] = []
+        self._since_update = 0
+        self.n_cluster_updates = 0
+        self.cluster_update_time = 0.0
+
+    @staticmethod
+    def _resolve_termination(
+        termination_fn: str | TerminationFn | None, observation_space: spaces.Box
+    ) -> TerminationFn:
+        obs_dim = observation_space.shape[0]
+        if termination_fn is None:
+            env_id = _discover_env_id()
+            if env_id is None:
+                raise ValueError(
+                    "termination_fn: not given and no SB3/SBX agent env to take it from; pass an "
+                    "env id such as 'Hopper-v5' or a callable fn(obs, action, next_obs)"
+                )
+            return termination_fn_for(env_id, obs_dim=obs_dim)
+        if isinstance(termination_fn, str):
+            return termination_fn_for(termination_fn, obs_dim=obs_dim)
+        if not callable(termination_fn):
+            raise ValueError(
+                f"termination_fn must be an env id or a callable, got {type(termination_fn)}"
+            )
+        return termination_fn
+
+    # ----------------------------------------------------------------- storage views
+    @property
+    def n_stored(self) -> int:
+        """Number of transitions (all envs) currently stored."""
+        return (self.buffer_size if self.full else self.pos) * self.n_envs
+
+    def _flat(self, array: np.ndarray) -> np.ndarray:
+        """``(buffer_size, n_envs, ...)`` storage viewed as one row per transition slot."""
+        return array.reshape(self.buffer_size * self.n_envs, *array.shape[2:])
+
+    def gather(self, slots: np.ndarray) -> Transitions:
+        """Raw stored transitions at flat slots (``slot = row * n_envs + env``)."""
+        return Transitions(
+            self._flat(self.observations)[slots],
+            self._flat(self.actions)[slots],
+            self._flat(self.rewards)[slots],
+            self._flat(self.next_observations)[slots],
+        )
+
+    def raw_z(self, slots: np.ndarray) -> np.ndarray:
+        """Unstandardized (obs, action) rows of the given slots."""
+        return np.concatenate(
+            [self._flat(self.observations)[slots], self._flat(self.actions)[slots]], axis=1
+        )
+
+    def z(self, slots: np.ndarray) -> np.ndarray:
+        """Standardized (obs, action) rows: the z-space the clusters live in."""
+        return self.zscore.transform(self.raw_z(slots))
+
+    def _row_slots(self, rows: np.ndarray) -> np.ndarray:
+        return (rows[:, None] * self.n_envs + np.arange(self.n_envs)).ravel()
+
+    # ------------------------------------------------------------------ add / update
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        row = self.pos
+        super().add(obs, next_obs, action, reward, done, infos)
+        self._pending_rows.append(row)
+        self._since_update += self.n_envs
+        self._on_insert(self._row_slots(np.array([row])))
+        episode_end = bool(np.any(done))
+        due = self.update_every is not None and self._since_update >= self.update_every
+        if episode_end or due:
+            self.cluster_update()
+
+    def cluster_update(self) -> None:
+        """Feed the transitions stored since the last update to the z-score and the model."""
+        start = time.perf_counter()
+        rows = np.unique(np.array(self._pending_rows, dtype=np.int64))
+        new_slots = self._row_slots(rows)
+        self.zscore.update(self.raw_z(new_slots))
+        self._update_model(new_slots)
+        self._pending_rows.clear()
+        self._since_update = 0
+        self.n_cluster_updates += 1
+        self.cluster_update_time += time.perf_counter() - start
+
+    def pending_slots(self) -> np.ndarray:
+        """Slots written since the last cluster update (each once)."""
+        return self._row_slots(np.unique(np.array(self._pending_rows, dtype=np.int64)))
+
+    # ------------------------------------------------------------------------ sample
+    def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
+        """Synthetic transitions, or uniform stored ones until the model is ready.
+
+        The terminal flag of a synthetic transition is ``termination_fn`` of its
+        (obs, action, next_obs): a time-limit truncation never makes it terminal.
+        """
+        if self.n_stored == 0:
+            raise ValueError("sample: the buffer is empty")
+        slots = self.rng.integers(0, self.n_stored, size=batch_size)
+        if not self.ready:
+            batch = self.gather(slots)
+            dones = self._flat(self.dones)[slots] * (1.0 - self._flat(self.timeouts)[slots])
+        else:
+            batch = self._synthesize(slots)
+            dones = np.asarray(
+                self.termination_fn(batch.observations, batch.actions, batch.next_observations)
+            )
+        return self._to_samples(batch, dones, env)
+
+    def _to_samples(
+        self, batch: Transitions, dones: np.ndarray, env: VecNormalize | None
+    ) -> ReplayBufferSamples:
+        obs_dtype = self.observations.dtype
+        data = (
+            self._normalize_obs(batch.observations.astype(obs_dtype, copy=False), env),
+            batch.actions.astype(self.actions.dtype, copy=False),
+            self._normalize_obs(batch.next_observations.astype(obs_dtype, copy=False), env),
+            dones.astype(np.float32, copy=False).reshape(-1, 1),
+            self._normalize_reward(
+                batch.rewards.astype(np.float32, copy=False).reshape(-1, 1), env
+            ),
+        )
+        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+
+    def draw_lambda(self, size: int) -> np.ndarray:
+        """LCER's mixup weight, ``lam ~ U[0, 1)``, one per synthetic transition."""
+        return self.rng.random(size)
+
+    # ------------------------------------------------------------------------- hooks
+    @property
+    @abstractmethod
+    def ready(self) -> bool:
+        """Whether the model has been fitted; before that, sampling is uniform."""
+
+    def _on_insert(self, slots: np.ndarray) -> None:
+        """Called for the slots of every ``add`` (label new transitions, mark stale ones)."""
+
+    @abstractmethod
+    def _update_model(self, new_slots: np.ndarray) -> None:
+        """Cluster or neighbourhood update with the slots stored since the last one."""
+
+    @abstractmethod
+    def _synthesize(self, slots: np.ndarray) -> Transitions:
+        """Mixup transitions for the uniformly drawn ``slots``."""

@@ -1,0 +1,391 @@
+"""LCER replay buffers: LCER-RM (random members) and LCER-CC (noisy cluster centers).
+
+Thesis Algorithms 4.1 and 4.2. Both cluster (obs, action) in the running-standardized
+z-space at every episode end and train on transitions interpolated inside a cluster.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from lcer.buffers.base import MixupReplayBuffer
+from lcer.buffers.mixup import Transitions, mixup
+from lcer.clustering import (
+    ASSIGN_BACKENDS,
+    KMEANS_BACKENDS,
+    MINIBATCH_BACKENDS,
+    cluster_sums,
+    make_kmeans,
+    make_minibatch_kmeans,
+    nearest_center,
+)
+from lcer.termination import TerminationFn
+
+VARIANTS = ("rm", "cc")
+LABEL_MODES = ("stored", "predict")
+# the default full k-means backend, chosen by benchmarks/clustering_backends.py
+DEFAULT_KMEANS_BACKEND = "faiss"
+_PARTNER_RETRIES = 8
+
+
+def _grouped(labels: np.ndarray, n_clusters: int) -> tuple[np.ndarray, np.ndarray]:
+    """Positions sorted by label and the ``(k + 1,)`` offsets of each label's run."""
+    key = labels.astype(np.int16) if n_clusters < np.iinfo(np.int16).max else labels
+    order = np.argsort(key, kind="stable")  # radix sort for 16-bit keys: O(n)
+    counts = np.bincount(labels, minlength=n_clusters)
+    offsets = np.zeros(n_clusters + 1, dtype=np.int64)
+    np.cumsum(counts, out=offsets[1:])
+    return order, offsets
+
+
+class RandomMemberClusters:
+    """LCER-RM's state: a full k-means refit per update and the members of every cluster.
+
+    After a refit every stored slot has a label and the slots are grouped by label. Slots
+    written until the next refit get their nearest center's label on insert and form a
+    small second group; the refit group's slots that were overwritten since (ring-buffer
+    wrap-around) are marked stale and redrawn. Partners are thus drawn uniformly from the
+    current members of the sample's cluster, without re-sorting the buffer per call.
+    """
+
+    def __init__(
+        self,
+        n_clusters: int,
+        capacity: int,
+        kmeans_backend: str,
+        max_iter: int,
+        max_fit_samples: int,
+        assign_backend: str,
+    ) -> None:
+        self.n_clusters = n_clusters
+        self.kmeans = make_kmeans(kmeans_backend, n_clusters, max_iter=max_iter)
+        self.max_fit_samples = max_fit_samples
+        self.assign_backend = assign_backend
+        self.centers: np.ndarray | None = None
+        self.center_mean: np.ndarray | None = None
+        self.center_std: np.ndarray | None = None
+        self.labels = np.full(capacity, -1, dtype=np.int32)
+        self.stale = np.zeros(capacity, dtype=bool)
+        self.members = np.empty(0, dtype=np.int64)
+        self.offsets = np.zeros(n_clusters + 1, dtype=np.int64)
+        self.recent: list[np.ndarray] = []
+        self._recent_groups: tuple[int, np.ndarray, np.ndarray] | None = None
+
+    @property
+    def ready(self) -> bool:
+        return self.centers is not None
+
+    def on_insert(self, buf: MixupReplayBuffer, slots: np.ndarray) -> None:
+        if self.centers is None:
+            return
+        self.labels[slots] = nearest_center(buf.z(slots), self.centers, "numpy")[0]
+        self.stale[slots] = True
+        self.recent.append(slots)
+
+    def update(self, buf: MixupReplayBuffer, new_slots: np.ndarray) -> None:
+        n = buf.n_stored
+        if n < self.n_clusters:
+            return
+        fit_slots = (
+            np.sort(buf.rng.choice(n, size=self.max_fit_samples, replace=False))
+            if n > self.max_fit_samples
+            else np.arange(n)
+        )
+        init = None
+        if self.centers is not None:
+            # previous centers, carried into the updated standardization
+            raw = self.centers * self.center_std + self.center_mean
+            init = ((raw - buf.zscore.mean) / buf.zscore.std).astype(np.float32)
+        self.centers = self.kmeans.fit(buf.z(fit_slots), init, buf.rng)
+        self.center_mean, self.center_std = buf.zscore.mean.copy(), buf.zscore.std.copy()
+        labels, _ = nearest_center(buf.z(np.arange(n)), self.centers, self.assign_backend)
+        self.labels[:n] = labels
+        self.members, self.offsets = _grouped(labels, self.n_clusters)
+        self.stale[:n] = False
+        self.recent.clear()
+        self._recent_groups = None
+
+    def _recent(self) -> tuple[np.ndarray, np.ndarray]:
+        """Slots labeled since the refit, grouped by label (cached until the next insert)."""
+        if self._recent_groups is None or self._recent_groups[0] != len(self.recent):
+            slots = np.unique(np.concatenate(self.recent)) if self.recent else np.empty(0, int)
+            order, offsets = _grouped(self.labels[slots], self.n_clusters)
+            self._recent_groups = (len(self.recent), slots[order], offsets)
+        return self._recent_groups[1], self._recent_groups[2]
+
+    def draw_members(self, labels: np.ndarray, fallback: np.ndarray, rng) -> np.ndarray:
+        """One uniformly drawn current member of each label's cluster (vectorized)."""
+        recent, recent_offsets = self._recent()
+        n_old = self.offsets[labels + 1] - self.offsets[labels]
+        n_new = recent_offsets[labels + 1] - recent_offsets[labels]
+        out = fallback.copy()
+        todo = np.arange(len(labels))
+        for _ in range(_PARTNER_RETRIES):
+            u = (rng.random(len(todo)) * (n_old[todo] + n_new[todo])).astype(np.int64)
+            lab = labels[todo]
+            from_old = u < n_old[todo]
+            old_pos = np.minimum(self.offsets[lab] + u, max(len(self.members) - 1, 0))
+            new_pos = np.clip(recent_offsets[lab] + u - n_old[todo], 0, max(len(recent) - 1, 0))
+            slot = np.where(
+                from_old,
+                self.members[old_pos] if len(self.members) else 0,
+                recent[new_pos] if len(recent) else 0,
+            )
+            valid = ~(from_old & self.stale[slot])
+            out[todo[valid]] = slot[valid]
+            todo = todo[~valid]
+            if not len(todo):
+                break
+        return out  # rows still in ``todo`` keep the sample itself as partner
+
+    def synthesize(self, buf: MixupReplayBuffer, slots: np.ndarray) -> Transitions:
+        labels = self.labels[slots].astype(np.int64)
+        unlabeled = labels < 0
+        labels[unlabeled] = 0
+        first = self.draw_members(labels, slots, buf.rng)
+        second = self.draw_members(labels, slots, buf.rng)
+        first[unlabeled], second[unlabeled] = slots[unlabeled], slots[unlabeled]
+        # Eq. 4.6: x = lam * x_cm2 + (1 - lam) * x_cm1
+        return mixup(buf.gather(first), buf.gather(second), buf.draw_lambda(len(slots)))
+
+
+class ClusterCenterStats:
+    """LCER-CC's state: online mini-batch k-means and per-cluster stats of (s, a, r, s').
+
+    Each update feeds the new transitions to the mini-batch k-means (all stored ones at the
+    first update) and merges their per-cluster mean and variance (Eq. 4.1) with Chan's
+    update. A transition keeps the label it entered the statistics with (``label_mode=
+    "stored"``); ``"predict"`` asks the k-means at sampling time, as the thesis' code does.
+    """
+
+    def __init__(
+        self,
+        n_clusters: int,
+        capacity: int,
+        feature_dim: int,
+        alpha: float,
+        minibatch_backend: str,
+        assign_backend: str,
+        label_mode: str,
+    ) -> None:
+        self.n_clusters, self.alpha, self.label_mode = n_clusters, alpha, label_mode
+        self.kmeans = make_minibatch_kmeans(minibatch_backend, n_clusters, assign_backend)
+        self.labels = np.full(capacity, -1, dtype=np.int32)
+        self.count = np.zeros(n_clusters, dtype=np.int64)
+        self.mean = np.zeros((n_clusters, feature_dim), dtype=np.float64)
+        self.m2 = np.zeros((n_clusters, feature_dim), dtype=np.float64)
+
+    @property
+    def ready(self) -> bool:
+        return self.kmeans.centers is not None
+
+    @staticmethod
+    def features(batch: Transitions) -> np.ndarray:
+        """(s, a, r, s') rows, the components whose cluster mean and std are kept."""
+        return np.concatenate(
+            [batch.observations, batch.actions, batch.rewards[:, None], batch.next_observations],
+            axis=1,
+        ).astype(np.float64)
+
+    def on_insert(self, buf: MixupReplayBuffer, slots: np.ndarray) -> None:
+        if self.ready:
+            self.labels[slots] = nearest_center(buf.z(slots), self.kmeans.centers, "numpy")[0]
+
+    def update(self, buf: MixupReplayBuffer, new_slots: np.ndarray) -> None:
+        if not self.ready:
+            if buf.n_stored < self.n_clusters:
+                return
+            new_slots = np.arange(buf.n_stored)  # first fit: everything stored so far
+        labels = self.kmeans.partial_fit(buf.z(new_slots), buf.rng)
+        self.labels[new_slots] = labels
+        x = self.features(buf.gather(new_slots))
+        m = np.bincount(labels, minlength=self.n_clusters)
+        hit = m > 0
+        mean_b = np.zeros_like(self.mean)
+        mean_b[hit] = cluster_sums(x, labels, self.n_clusters)[hit] / m[hit, None]
+        m2_b = cluster_sums((x - mean_b[labels]) ** 2, labels, self.n_clusters)
+        n = self.count + m
+        delta = mean_b - self.mean
+        with np.errstate(invalid="ignore", divide="ignore"):
+            w_new = np.where(hit, m / np.maximum(n, 1), 0.0)[:, None]
+            w_cross = np.where(hit, self.count * m / np.maximum(n, 1), 0.0)[:, None]
+        self.mean += delta * w_new
+        self.m2 += m2_b + delta**2 * w_cross
+        self.count = n
+
+    def synthesize(self, buf: MixupReplayBuffer, slots: np.ndarray) -> Transitions:
+        sample = buf.gather(slots)
+        if self.label_mode == "predict":
+            labels = self.kmeans.predict(buf.z(slots))
+        else:
+            labels = self.labels[slots].astype(np.int64)
+        has_stats = (labels >= 0) & (self.count[np.maximum(labels, 0)] > 0)
+        labels = np.maximum(labels, 0)
+        mu = self.mean[labels]
+        sigma = np.sqrt(self.m2[labels] / np.maximum(self.count[labels], 1)[:, None])
+        # Eq. 4.3: x_cc = mu + alpha * N(0, 1) * sigma, per component
+        x_cc = mu + self.alpha * buf.rng.standard_normal(mu.shape) * sigma
+        d_obs, d_act = buf.obs_dim, buf.action_dim
+        center = Transitions(
+            x_cc[:, :d_obs],
+            x_cc[:, d_obs : d_obs + d_act],
+            x_cc[:, d_obs + d_act],
+            x_cc[:, d_obs + d_act + 1 :],
+        )
+        # Eq. 4.4: x = lam * x_cc + (1 - lam) * x_s; no partner without cluster stats
+        lam = np.where(has_stats, buf.draw_lambda(len(slots)), 0.0)
+        out = mixup(sample, center, lam)
+        actions = np.clip(out.actions, buf.action_low, buf.action_high)
+        return out._replace(actions=actions)
+
+
+class LCERReplayBuffer(MixupReplayBuffer):
+    """Local Cluster Experience Replay for SB3 and SBX off-policy agents.
+
+    ``SAC(..., replay_buffer_class=LCERReplayBuffer, replay_buffer_kwargs=dict(variant="rm"))``
+
+    :param variant: ``"rm"`` (LCER-RM: full k-means refit per update, interpolate two random
+        members of the sample's cluster) or ``"cc"`` (LCER-CC: mini-batch k-means,
+        interpolate towards the sample's noisy cluster mean).
+    :param n_clusters: k, the number of clusters (thesis: 1000 locomotion, 50/100 robotics).
+    :param alpha: LCER-CC's noise weight on the cluster std (Eq. 4.3).
+    :param max_fit_samples: LCER-RM fits k-means on a uniform subsample of at most this many
+        stored transitions, then labels all of them.
+    :param kmeans_backend: LCER-RM's k-means, ``"faiss"`` (default), ``"lloyd"``, ``"sklearn"``.
+    :param kmeans_max_iter: iterations per LCER-RM refit (warm-started from the last centers).
+    :param minibatch_backend: LCER-CC's online k-means, ``"sculley"`` (default) or ``"sklearn"``.
+    :param label_mode: LCER-CC: ``"stored"`` label per transition, or ``"predict"`` per sample.
+    :param assign_backend: nearest-center search, ``"faiss"`` (default) or ``"numpy"``.
+
+    Until the first fit, and while fewer transitions than clusters are stored, ``sample``
+    is uniform, like SB3's ``ReplayBuffer``. See :class:`MixupReplayBuffer` for the rest.
+    """
+
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        device: th.device | str = "auto",
+        n_envs: int = 1,
+        optimize_memory_usage: bool = False,
+        handle_timeout_termination: bool = True,
+        *,
+        variant: str = "rm",
+        n_clusters: int = 1000,
+        alpha: float = 0.01,
+        max_fit_samples: int = 100_000,
+        update_every: int | None = None,
+        termination_fn: str | TerminationFn | None = None,
+        seed: int | None = None,
+        kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
+        kmeans_max_iter: int = 20,
+        minibatch_backend: str = "sculley",
+        label_mode: str = "stored",
+        assign_backend: str = "faiss",
+    ) -> None:
+        checks = [
+            (variant in VARIANTS, "variant", f"one of {VARIANTS}", variant),
+            (_is_int(n_clusters) and n_clusters >= 1, "n_clusters", "an integer >= 1", n_clusters),
+            (np.isfinite(alpha) and alpha >= 0, "alpha", "a finite number >= 0", alpha),
+            (
+                _is_int(max_fit_samples) and max_fit_samples >= 1,
+                "max_fit_samples",
+                "an integer >= 1",
+                max_fit_samples,
+            ),
+            (
+                _is_int(kmeans_max_iter) and kmeans_max_iter >= 1,
+                "kmeans_max_iter",
+                "an integer >= 1",
+                kmeans_max_iter,
+            ),
+            (
+                kmeans_backend in KMEANS_BACKENDS,
+                "kmeans_backend",
+                f"one of {KMEANS_BACKENDS}",
+                kmeans_backend,
+            ),
+            (
+                minibatch_backend in MINIBATCH_BACKENDS,
+                "minibatch_backend",
+                f"one of {MINIBATCH_BACKENDS}",
+                minibatch_backend,
+            ),
+            (label_mode in LABEL_MODES, "label_mode", f"one of {LABEL_MODES}", label_mode),
+            (
+                assign_backend in ASSIGN_BACKENDS,
+                "assign_backend",
+                f"one of {ASSIGN_BACKENDS}",
+                assign_backend,
+            ),
+        ]
+        for ok, name, expected, value in checks:
+            if not ok:
+                raise ValueError(f"{name} must be {expected}, got {value!r}")
+        super().__init__(
+            buffer_size,
+            observation_space,
+            action_space,
+            device=device,
+            n_envs=n_envs,
+            optimize_memory_usage=optimize_memory_usage,
+            handle_timeout_termination=handle_timeout_termination,
+            termination_fn=termination_fn,
+            update_every=update_every,
+            seed=seed,
+        )
+        self.variant, self.n_clusters, self.alpha = variant, int(n_clusters), float(alpha)
+        capacity = self.buffer_size * self.n_envs
+        if self.n_clusters > capacity:
+            warnings.warn(
+                f"n_clusters={n_clusters} exceeds the buffer's capacity ({capacity} transitions):"
+                " no cluster can be fitted and sampling stays uniform",
+                stacklevel=2,
+            )
+        if variant == "rm":
+            self.model: RandomMemberClusters | ClusterCenterStats = RandomMemberClusters(
+                self.n_clusters,
+                capacity,
+                kmeans_backend,
+                kmeans_max_iter,
+                max_fit_samples,
+                assign_backend,
+            )
+        else:
+            feature_dim = 2 * self.obs_dim + self.action_dim + 1
+            self.model = ClusterCenterStats(
+                self.n_clusters,
+                capacity,
+                feature_dim,
+                self.alpha,
+                minibatch_backend,
+                assign_backend,
+                label_mode,
+            )
+
+    @property
+    def ready(self) -> bool:
+        return self.model.ready
+
+    @property
+    def labels(self) -> np.ndarray:
+        """Cluster label of every slot (``-1``: not labeled yet)."""
+        return self.model.labels
+
+    def _on_insert(self, slots: np.ndarray) -> None:
+        self.model.on_insert(self, slots)
+
+    def _update_model(self, new_slots: np.ndarray) -> None:
+        self.model.update(self, new_slots)
+
+    def _synthesize(self, slots: np.ndarray) -> Transitions:
+        return self.model.synthesize(self, slots)
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)

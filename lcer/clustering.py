@@ -1,0 +1,321 @@
+"""Clustering and neighbourhoods in the standardized state-action space ("z-space").
+
+One small interface: :class:`RunningZScore` standardizes, :func:`nearest_center` labels,
+:func:`make_kmeans` returns a full k-means backend (``fit(x, init) -> centers``) used by
+LCER-RM's refits, :func:`make_minibatch_kmeans` an online one (``partial_fit(x) -> labels``)
+used by LCER-CC, and :func:`knn_indices` the neighbourhoods of NMER. Arrays are float32 rows.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import faiss
+import numpy as np
+import scipy.sparse as sp
+from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
+from sklearn.neighbors import NearestNeighbors
+
+KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
+MINIBATCH_BACKENDS = ("sculley", "sklearn")
+KNN_BACKENDS = ("faiss", "sklearn")
+ASSIGN_BACKENDS = ("faiss", "numpy")
+# distance matrices are computed in row chunks of about this many float32 entries
+_CHUNK_ENTRIES = 1 << 22
+
+
+class RunningZScore:
+    """Running mean and std, merged batch by batch (Chan et al.'s parallel update).
+
+    A cluster update feeds only the transitions added since the last one, so the statistics
+    never need a pass over the whole buffer. Dimensions with zero variance get std 1.
+    """
+
+    def __init__(self, dim: int, eps: float = 1e-8) -> None:
+        self.count = 0
+        self.mean = np.zeros(dim, dtype=np.float64)
+        self.m2 = np.zeros(dim, dtype=np.float64)
+        self.eps = eps
+
+    def update(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
+        n_b = len(x)
+        if n_b == 0:
+            return
+        mean_b = x.mean(axis=0)
+        m2_b = ((x - mean_b) ** 2).sum(axis=0)
+        n = self.count + n_b
+        delta = mean_b - self.mean
+        self.mean = self.mean + delta * (n_b / n)
+        self.m2 = self.m2 + m2_b + delta**2 * (self.count * n_b / n)
+        self.count = n
+
+    @property
+    def std(self) -> np.ndarray:
+        if self.count == 0:
+            return np.ones_like(self.mean)
+        std = np.sqrt(self.m2 / self.count)
+        return np.where(std > self.eps, std, 1.0)
+
+    def transform(self, x: np.ndarray) -> np.ndarray:
+        return ((x - self.mean) / self.std).astype(np.float32)
+
+
+def _as_rows(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=np.float32)
+
+
+def _nearest_numpy(x: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Chunked ``|x|^2 - 2 x.c + |c|^2`` with a matmul; returns labels and squared distances."""
+    c_sq = (centers * centers).sum(axis=1)
+    chunk = max(1, _CHUNK_ENTRIES // max(1, len(centers)))
+    labels = np.empty(len(x), dtype=np.int64)
+    dist = np.empty(len(x), dtype=np.float32)
+    for start in range(0, len(x), chunk):
+        xs = x[start : start + chunk]
+        d = xs @ centers.T
+        d *= -2.0
+        d += c_sq
+        lab = d.argmin(axis=1)
+        labels[start : start + chunk] = lab
+        dist[start : start + chunk] = d[np.arange(len(xs)), lab] + (xs * xs).sum(axis=1)
+    return labels, np.maximum(dist, 0.0)
+
+
+def _nearest_faiss(x: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    index = faiss.IndexFlatL2(centers.shape[1])
+    index.add(centers)
+    dist, idx = index.search(x, 1)
+    return idx[:, 0].astype(np.int64), dist[:, 0]
+
+
+def nearest_center(
+    x: np.ndarray, centers: np.ndarray, backend: str = "faiss"
+) -> tuple[np.ndarray, np.ndarray]:
+    """Label of the nearest center for each row of ``x`` and its squared distance."""
+    x, centers = _as_rows(x), _as_rows(centers)
+    if len(x) == 0:
+        return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.float32)
+    if backend == "faiss":
+        return _nearest_faiss(x, centers)
+    if backend == "numpy":
+        return _nearest_numpy(x, centers)
+    raise ValueError(f"assign_backend must be one of {ASSIGN_BACKENDS}, got {backend!r}")
+
+
+def inertia(x: np.ndarray, centers: np.ndarray) -> float:
+    """Sum of squared distances to the nearest center (the k-means objective)."""
+    return float(nearest_center(x, centers)[1].astype(np.float64).sum())
+
+
+def cluster_sums(x: np.ndarray, labels: np.ndarray, n_clusters: int) -> np.ndarray:
+    """Per-cluster sums of the rows of ``x`` (one sparse one-hot product, O(n d))."""
+    one_hot = sp.csr_matrix(
+        (np.ones(len(labels), dtype=x.dtype), (labels, np.arange(len(labels)))),
+        shape=(n_clusters, len(labels)),
+    )
+    return np.asarray(one_hot @ x)
+
+
+def initial_centers(x: np.ndarray, n_clusters: int, rng: np.random.Generator) -> np.ndarray:
+    """k-means++ seeding on a subsample (at most 20 points per cluster) for a cold start."""
+    n_seed = min(len(x), max(n_clusters, 20 * n_clusters))
+    sub = x[rng.choice(len(x), size=n_seed, replace=False)] if n_seed < len(x) else x
+    centers, _ = kmeans_plusplus(
+        sub, n_clusters, n_local_trials=1, random_state=int(rng.integers(2**31 - 1))
+    )
+    return _as_rows(centers)
+
+
+class KMeansBackend(Protocol):
+    """Full k-means: returns the centers fitted to ``x``, warm-started from ``init``."""
+
+    def fit(
+        self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator
+    ) -> np.ndarray: ...
+
+
+class LloydKMeans:
+    """Warm-started Lloyd iterations with matmul distances (numpy, chunked).
+
+    Stops when the squared center shift falls below ``tol`` times the mean feature variance
+    (scikit-learn's convention) or after ``max_iter`` iterations. Empty clusters move to the
+    points farthest from their centers.
+    """
+
+    def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
+        self.n_clusters, self.max_iter, self.tol = n_clusters, max_iter, tol
+
+    def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        x = _as_rows(x)
+        centers = (
+            _as_rows(init).copy() if init is not None else initial_centers(x, self.n_clusters, rng)
+        )
+        tol = self.tol * float(x.var(axis=0).mean())
+        for _ in range(self.max_iter):
+            labels, dist = _nearest_numpy(x, centers)
+            counts = np.bincount(labels, minlength=self.n_clusters)
+            new = cluster_sums(x, labels, self.n_clusters)
+            filled = counts > 0
+            new[filled] /= counts[filled, None]
+            empty = np.flatnonzero(~filled)
+            if len(empty):
+                far = np.argpartition(dist, -len(empty))[-len(empty) :]
+                new[empty] = x[far]
+            shift = float(((new - centers) ** 2).sum())
+            centers = new.astype(np.float32)
+            if shift <= tol and not len(empty):
+                break
+        return centers
+
+
+class FaissKMeans:
+    """faiss' k-means (``niter`` fixed iterations, no sub-sampling), warm-started."""
+
+    def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
+        self.n_clusters, self.max_iter = n_clusters, max_iter
+
+    def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        x = _as_rows(x)
+        init = _as_rows(init) if init is not None else initial_centers(x, self.n_clusters, rng)
+        km = faiss.Kmeans(
+            x.shape[1],
+            self.n_clusters,
+            niter=self.max_iter,
+            seed=int(rng.integers(2**31 - 1)),
+            max_points_per_centroid=len(x) // self.n_clusters + 1,
+            min_points_per_centroid=1,
+            verbose=False,
+        )
+        km.train(x, init_centroids=init)
+        return _as_rows(km.centroids)
+
+
+class SklearnKMeans:
+    """scikit-learn's ``KMeans`` (Lloyd, one init), warm-started from the previous centers."""
+
+    def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
+        self.n_clusters, self.max_iter, self.tol = n_clusters, max_iter, tol
+
+    def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        x = _as_rows(x)
+        km = KMeans(
+            self.n_clusters,
+            init=_as_rows(init) if init is not None else "k-means++",
+            n_init=1,
+            max_iter=self.max_iter,
+            tol=self.tol,
+            random_state=int(rng.integers(2**31 - 1)),
+        )
+        km.fit(x)
+        return _as_rows(km.cluster_centers_)
+
+
+def make_kmeans(backend: str, n_clusters: int, max_iter: int = 20, tol: float = 1e-4):
+    """A :class:`KMeansBackend` by name: ``"lloyd"`` (ours), ``"faiss"`` or ``"sklearn"``."""
+    classes = {"lloyd": LloydKMeans, "faiss": FaissKMeans, "sklearn": SklearnKMeans}
+    if backend not in classes:
+        raise ValueError(f"kmeans_backend must be one of {KMEANS_BACKENDS}, got {backend!r}")
+    return classes[backend](n_clusters, max_iter=max_iter, tol=tol)
+
+
+class SculleyMiniBatchKMeans:
+    """Mini-batch k-means of Sculley (thesis Algorithm C.7), one batch per cluster update.
+
+    Centers start at randomly picked rows of the first batch with zero counts. For a batch,
+    the nearest centers are cached first, then every center takes the per-sample steps
+    ``c <- (1 - 1/v) c + x / v``; with cached assignments those steps collapse exactly to
+    ``c <- (v_old c + sum x) / (v_old + m)``, which is what this vectorized version computes.
+    """
+
+    def __init__(self, n_clusters: int, assign_backend: str = "faiss") -> None:
+        self.n_clusters = n_clusters
+        self.assign_backend = assign_backend
+        self.centers: np.ndarray | None = None
+        self.counts = np.zeros(n_clusters, dtype=np.int64)
+
+    def partial_fit(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        x = _as_rows(x)
+        if self.centers is None:
+            if len(x) < self.n_clusters:
+                raise ValueError(
+                    f"the first mini-batch needs at least n_clusters={self.n_clusters} rows, "
+                    f"got {len(x)}"
+                )
+            self.centers = x[rng.choice(len(x), size=self.n_clusters, replace=False)].copy()
+        labels, _ = nearest_center(x, self.centers, self.assign_backend)
+        m = np.bincount(labels, minlength=self.n_clusters)
+        hit = m > 0
+        v = self.counts + m
+        sums = cluster_sums(x, labels, self.n_clusters)
+        old = self.centers.astype(np.float64) * self.counts[:, None]
+        self.centers[hit] = ((old[hit] + sums[hit]) / v[hit, None]).astype(np.float32)
+        self.counts = v
+        return labels
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        assert self.centers is not None
+        return nearest_center(x, self.centers, self.assign_backend)[0]
+
+
+class SklearnMiniBatchKMeans:
+    """scikit-learn's ``MiniBatchKMeans.partial_fit`` (the thesis' LCER-CC implementation)."""
+
+    def __init__(self, n_clusters: int, assign_backend: str = "faiss") -> None:
+        self.n_clusters = n_clusters
+        self.assign_backend = assign_backend
+        self.model: MiniBatchKMeans | None = None
+
+    @property
+    def centers(self) -> np.ndarray | None:
+        return None if self.model is None else _as_rows(self.model.cluster_centers_)
+
+    def partial_fit(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        x = _as_rows(x)
+        if self.model is None:
+            if len(x) < self.n_clusters:
+                raise ValueError(
+                    f"the first mini-batch needs at least n_clusters={self.n_clusters} rows, "
+                    f"got {len(x)}"
+                )
+            self.model = MiniBatchKMeans(
+                self.n_clusters, n_init=1, random_state=int(rng.integers(2**31 - 1))
+            )
+        self.model.partial_fit(x)
+        return self.predict(x)
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        return nearest_center(x, self.centers, self.assign_backend)[0]
+
+
+def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "faiss"):
+    """An online k-means by name: ``"sculley"`` (ours, vectorized) or ``"sklearn"``."""
+    classes = {"sculley": SculleyMiniBatchKMeans, "sklearn": SklearnMiniBatchKMeans}
+    if backend not in classes:
+        raise ValueError(f"minibatch_backend must be one of {MINIBATCH_BACKENDS}, got {backend!r}")
+    return classes[backend](n_clusters, assign_backend=assign_backend)
+
+
+def knn_indices(x: np.ndarray, n_neighbors: int, backend: str = "faiss") -> np.ndarray:
+    """The ``n_neighbors`` nearest other rows of every row of ``x`` (exact L2), ``(n, k)``.
+
+    The row itself is excluded; when duplicates push it out of the first ``k + 1`` results
+    the farthest of them is dropped instead.
+    """
+    x = _as_rows(x)
+    n = len(x)
+    k = min(n_neighbors + 1, n)
+    if backend == "faiss":
+        index = faiss.IndexFlatL2(x.shape[1])
+        index.add(x)
+        _, idx = index.search(x, k)
+    elif backend == "sklearn":
+        idx = NearestNeighbors(n_neighbors=k).fit(x).kneighbors(x, return_distance=False)
+    else:
+        raise ValueError(f"knn_backend must be one of {KNN_BACKENDS}, got {backend!r}")
+    is_self = idx == np.arange(n)[:, None]
+    # move the self-match (or, if absent, the last column) to the end, then drop it
+    drop = np.where(is_self.any(axis=1), is_self.argmax(axis=1), k - 1)
+    keep = np.ones_like(idx, dtype=bool)
+    keep[np.arange(n), drop] = False
+    return idx[keep].reshape(n, k - 1).astype(np.int64)
