@@ -1,0 +1,82 @@
+"""Shared helpers: small Box spaces and a filler that adds structured transitions."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+OBS_DIM, ACT_DIM = 3, 2
+OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
+ACT_SPACE = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
+
+
+def first_coordinate_positive(obs, action, next_obs):
+    """A termination function for the synthetic tasks of the tests (module-level: picklable)."""
+    return next_obs[:, 0] > 0.5
+
+
+def make(cls, buffer_size=400, n_envs=1, **kwargs):
+    kwargs.setdefault("termination_fn", first_coordinate_positive)
+    kwargs.setdefault("seed", 0)
+    return cls(buffer_size, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=n_envs, **kwargs)
+
+
+def fill(buf, n_steps, episode_len=25, seed=0, n_blobs=4, truncate=False):
+    """Add ``n_steps`` rows of transitions drawn around ``n_blobs`` well separated blobs.
+
+    Every ``episode_len`` rows env 0 ends its episode (terminated, or truncated by a time
+    limit when ``truncate``), which triggers the buffers' cluster update.
+    """
+    rng = np.random.default_rng(seed)
+    blobs = rng.normal(scale=5.0, size=(n_blobs, OBS_DIM))
+    n_envs = buf.n_envs
+    for t in range(n_steps):
+        which = rng.integers(n_blobs, size=n_envs)
+        obs = blobs[which] + rng.normal(scale=0.3, size=(n_envs, OBS_DIM))
+        action = rng.uniform(-1, 1, size=(n_envs, ACT_DIM)).astype(np.float32)
+        next_obs = obs + 0.1 * np.pad(action, ((0, 0), (0, OBS_DIM - ACT_DIM)))
+        reward = obs.sum(axis=1).astype(np.float32)
+        done = np.zeros(n_envs, dtype=bool)
+        done[0] = (t + 1) % episode_len == 0
+        infos = [{"TimeLimit.truncated": bool(truncate and d)} for d in done]
+        buf.add(obs, next_obs, action, reward, done, infos)
+
+
+def as_numpy(samples):
+    """(obs, actions, rewards, next_obs, dones) of ReplayBufferSamples as float64 arrays."""
+    return (
+        samples.observations.numpy().astype(np.float64),
+        samples.actions.numpy().astype(np.float64),
+        samples.rewards.numpy()[:, 0].astype(np.float64),
+        samples.next_observations.numpy().astype(np.float64),
+        samples.dones.numpy()[:, 0],
+    )
+
+
+def stored_features(buf, slots):
+    """(s, a, r, s') rows of stored slots, concatenated (float64)."""
+    t = buf.gather(slots)
+    return np.concatenate(
+        [t.observations, t.actions, t.rewards[:, None], t.next_observations], axis=1
+    ).astype(np.float64)
+
+
+def sample_features(samples):
+    obs, act, rew, nxt, _ = as_numpy(samples)
+    return np.concatenate([obs, act, rew[:, None], nxt], axis=1)
+
+
+def on_segment(x, a, b, atol=1e-4):
+    """For each row: lam of x = a + lam (b - a) and the residual off that line."""
+    d = b - a
+    e = x - a
+    dd = (d * d).sum(-1)
+    lam = np.where(dd > 0, (e * d).sum(-1) / np.where(dd > 0, dd, 1.0), 0.0)
+    resid = np.abs(e - lam[..., None] * d).max(-1)
+    return lam, resid
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(123)
