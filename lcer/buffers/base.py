@@ -108,7 +108,9 @@ class MixupReplayBuffer(ReplayBuffer):
         self._pending_rows: list[int] = []
         self._since_update = 0
         self.n_cluster_updates = 0
+        # seconds spent in cluster updates, and in labeling transitions as they are added
         self.cluster_update_time = 0.0
+        self.insert_time = 0.0
 
     @staticmethod
     def _resolve_termination(
@@ -177,7 +179,9 @@ class MixupReplayBuffer(ReplayBuffer):
         super().add(obs, next_obs, action, reward, done, infos)
         self._pending_rows.append(row)
         self._since_update += self.n_envs
+        start = time.perf_counter()
         self._on_insert(self._row_slots(np.array([row])))
+        self.insert_time += time.perf_counter() - start
         episode_end = bool(np.any(done))
         due = self.update_every is not None and self._since_update >= self.update_every
         if episode_end or due:

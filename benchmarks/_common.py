@@ -1,0 +1,88 @@
+"""Helpers shared by the benchmarks: machine description, timing, real transition streams."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def machine_line() -> str:
+    """CPU model, usable cores and the thread settings that affect the timings."""
+    model = platform.processor() or "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    cores = len(os.sched_getaffinity(0))
+    threads = {k: os.environ.get(k, "-") for k in ("OMP_NUM_THREADS", "OPENBLAS_CORETYPE")}
+    return f"CPU: {model}; usable cores: {cores}; {threads}"
+
+
+def median_time(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
+    """Median wall time of ``fn()`` in seconds."""
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
+def record_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | None = None):
+    """Real transitions and episode boundaries of an SBX SAC run (UTD 1), cached as .npz.
+
+    The cluster-update benchmarks replay this stream, so that the update schedule is that of
+    a learning agent (episodes lengthen as it improves), not of a random policy.
+    """
+    tag = env_id + "".join(f"_{k}={v}" for k, v in sorted((env_kwargs or {}).items()))
+    path = RESULTS / f"stream_{tag}_{n_steps}_s{seed}.npz"
+    if path.exists():
+        return dict(np.load(path))
+    import gymnasium as gym
+    from sbx import SAC
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    model = SAC("MlpPolicy", env, learning_starts=5000, buffer_size=n_steps, seed=seed)
+    model.learn(n_steps)
+    rb = model.replay_buffer  # SB3's ReplayBuffer keeps the stream in order
+    data = {
+        "obs": rb.observations[:n_steps, 0],
+        "actions": rb.actions[:n_steps, 0],
+        "rewards": rb.rewards[:n_steps, 0],
+        "next_obs": rb.next_observations[:n_steps, 0],
+        "dones": rb.dones[:n_steps, 0].astype(bool),
+        "truncated": rb.timeouts[:n_steps, 0].astype(bool),
+    }
+    RESULTS.mkdir(exist_ok=True)
+    np.savez_compressed(path, **data)
+    return data
+
+
+def random_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | None = None):
+    """Real transitions of a uniformly random policy (quick; no learning)."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **(env_kwargs or {}))
+    env.action_space.seed(seed)
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(n_steps):
+        action = env.action_space.sample()
+        nxt, reward, terminated, truncated, _ = env.step(action)
+        rows.append((obs, action, reward, nxt, terminated or truncated, truncated))
+        obs = env.reset()[0] if terminated or truncated else nxt
+    obs, act, rew, nxt, done, trunc = (np.array(x) for x in zip(*rows, strict=True))
+    return {"obs": obs, "actions": act, "rewards": rew, "next_obs": nxt, "dones": done,
+            "truncated": trunc}

@@ -1,0 +1,86 @@
+"""LCER-RM refit time at n = 10k, 100k and 1M stored transitions (d = 14, k = 1000).
+
+A refit is what runs at every episode end: z-score update, k-means on a subsample of at
+most ``max_fit_samples`` (100 000), warm-started from the previous centers, then the label
+of every stored transition and the grouping by label. Data: real Hopper-v5 transitions
+(random policy, 100k), repeated with small jitter beyond that. The cold first fit (k-means++
+seeding) is reported separately.
+
+    python benchmarks/refit_scale.py [--sizes 10000 100000 1000000] [--backend faiss]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from _common import machine_line, random_stream
+from gymnasium import spaces
+
+from lcer import LCERReplayBuffer
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--sizes", nargs="+", type=int, default=[10_000, 100_000, 1_000_000])
+    parser.add_argument("--backend", default="faiss")
+    parser.add_argument("--episode", type=int, default=1000, help="rows added between refits")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    print(machine_line())
+    base = random_stream("Hopper-v5", 100_000)
+    rng = np.random.default_rng(0)
+    obs_space = spaces.Box(-np.inf, np.inf, shape=(11,), dtype=np.float64)
+    act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+    print("\n| n stored | cold first fit: s | warm refit: s (median) | of which k-means: s |")
+    print("|---|---|---|---|")
+    result = {}
+    for n in args.sizes:
+        buf = LCERReplayBuffer(n + args.episode, obs_space, act_space, device="cpu",
+                               variant="rm", n_clusters=1000, kmeans_backend=args.backend,
+                               termination_fn="Hopper-v5", seed=0)
+        reps = -(-n // len(base["obs"]))
+        for key, arr in (("observations", "obs"), ("next_observations", "next_obs")):
+            tiled = np.tile(base[arr], (reps, 1))[:n]
+            getattr(buf, key)[:n, 0] = tiled + rng.normal(scale=1e-3, size=tiled.shape)
+        buf.actions[:n, 0] = np.tile(base["actions"], (reps, 1))[:n]
+        buf.rewards[:n, 0] = np.tile(base["rewards"], reps)[:n]
+        buf.pos = n
+        buf._pending_rows = list(range(n))
+        start = time.perf_counter()
+        buf.cluster_update()
+        cold = time.perf_counter() - start
+        warm, kmeans = [], []
+        for r in range(args.repeats):
+            src = slice(r * args.episode, (r + 1) * args.episode)
+            for t in range(args.episode):
+                i = src.start + t
+                buf.add(base["obs"][i : i + 1], base["next_obs"][i : i + 1],
+                        base["actions"][i : i + 1], base["rewards"][i : i + 1],
+                        np.zeros(1, dtype=bool), [{}])
+            fit = buf.model.kmeans.fit
+            spent = []
+
+            def timed_fit(x, init, g, fit=fit, spent=spent):
+                s = time.perf_counter()
+                out = fit(x, init, g)
+                spent.append(time.perf_counter() - s)
+                return out
+
+            buf.model.kmeans.fit = timed_fit
+            start = time.perf_counter()
+            buf.cluster_update()
+            warm.append(time.perf_counter() - start)
+            kmeans.append(spent[0])
+            buf.model.kmeans.fit = fit
+            buf.pos = n  # keep n stored for the next repeat
+        result[n] = float(np.median(warm))
+        print(f"| {n:,} | {cold:.2f} | {np.median(warm):.3f} | {np.median(kmeans):.3f} |",
+              flush=True)
+    if 1_000_000 in result:
+        print(f"\none warm LCER-RM refit at n = 1M, d = 14, k = 1000: {result[1_000_000]:.2f} s")
+
+
+if __name__ == "__main__":
+    main()

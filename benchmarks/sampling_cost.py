@@ -1,0 +1,66 @@
+"""Sampling cost at n = 100 000 stored Hopper-v5 transitions: LCER-RM, LCER-CC and NMER
+against SB3's uniform ``ReplayBuffer.sample``, per call of 256 and 5 120 transitions.
+
+    python benchmarks/sampling_cost.py [--n 100000] [--repeats 51]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from _common import machine_line, median_time, random_stream
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+
+from lcer import LCERReplayBuffer, NMERReplayBuffer
+
+
+def filled(cls, data, n, **kwargs):
+    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
+    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    if cls is not ReplayBuffer:
+        kwargs = {"termination_fn": "Hopper-v5", "seed": 0, **kwargs}
+    buf = cls(n, obs_space, act_space, device="cpu", **kwargs)
+    no_done = np.zeros(1, dtype=bool)  # store everything, then one cluster update
+    for t in range(n):
+        buf.add(data["obs"][t : t + 1], data["next_obs"][t : t + 1], data["actions"][t : t + 1],
+                data["rewards"][t : t + 1], no_done, [{}])
+    buf.dones[:n, 0] = data["dones"][:n]
+    if cls is not ReplayBuffer:
+        buf.cluster_update()
+        assert buf.ready
+    return buf
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--n", type=int, default=100_000)
+    parser.add_argument("--repeats", type=int, default=51)
+    args = parser.parse_args()
+    print(machine_line())
+    data = random_stream("Hopper-v5", args.n)
+    buffers = {
+        "SB3 ReplayBuffer (uniform)": filled(ReplayBuffer, data, args.n),
+        "LCER-RM (k=1000)": filled(LCERReplayBuffer, data, args.n, variant="rm"),
+        "LCER-CC (k=1000)": filled(LCERReplayBuffer, data, args.n, variant="cc"),
+        "NMER (k=10)": filled(NMERReplayBuffer, data, args.n),
+    }
+    sizes = (256, 5120)
+    times = {name: {s: median_time(lambda b=buf, s=s: b.sample(s), args.repeats) for s in sizes}
+             for name, buf in buffers.items()}
+    base = times["SB3 ReplayBuffer (uniform)"]
+    print(f"\nsample() at n = {args.n}, median of {args.repeats} calls\n")
+    print("| buffer | 256: ms | 256: x uniform | 5120: ms | 5120: x uniform | 5120 vs 256 per transition |")
+    print("|---|---|---|---|---|---|")
+    for name, t in times.items():
+        per = (t[5120] / 5120) / (t[256] / 256)
+        print(f"| {name} | {t[256] * 1e3:.3f} | {t[256] / base[256]:.2f} | {t[5120] * 1e3:.3f} | "
+              f"{t[5120] / base[5120]:.2f} | {per:.2f} |")
+    rm, cc = times["LCER-RM (k=1000)"][5120], times["LCER-CC (k=1000)"][5120]
+    print(f"\nsample(5120) vs SB3 uniform: LCER-RM {rm / base[5120]:.2f}x, "
+          f"LCER-CC {cc / base[5120]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
