@@ -84,5 +84,11 @@ def random_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | N
         rows.append((obs, action, reward, nxt, terminated or truncated, truncated))
         obs = env.reset()[0] if terminated or truncated else nxt
     obs, act, rew, nxt, done, trunc = (np.array(x) for x in zip(*rows, strict=True))
-    return {"obs": obs, "actions": act, "rewards": rew, "next_obs": nxt, "dones": done,
-            "truncated": trunc}
+    return {
+        "obs": obs,
+        "actions": act,
+        "rewards": rew,
+        "next_obs": nxt,
+        "dones": done,
+        "truncated": trunc,
+    }

@@ -25,10 +25,14 @@ from lcer import LCERReplayBuffer, NMERReplayBuffer
 
 METHODS = {
     "mini-batch k-Means, sklearn partial_fit (LCER-CC, thesis)": (
-        LCERReplayBuffer, {"variant": "cc", "minibatch_backend": "sklearn"}),
+        LCERReplayBuffer,
+        {"variant": "cc", "minibatch_backend": "sklearn"},
+    ),
     "mini-batch k-Means, ours (LCER-CC)": (LCERReplayBuffer, {"variant": "cc"}),
     "k-Means refit, sklearn KMeans (LCER-RM)": (
-        LCERReplayBuffer, {"variant": "rm", "kmeans_backend": "sklearn"}),
+        LCERReplayBuffer,
+        {"variant": "rm", "kmeans_backend": "sklearn"},
+    ),
     "k-Means refit, ours (LCER-RM)": (LCERReplayBuffer, {"variant": "rm"}),
     "k-NN, sklearn (NMER)": (NMERReplayBuffer, {"knn_backend": "sklearn"}),
     "k-NN, faiss (NMER)": (NMERReplayBuffer, {"knn_backend": "faiss"}),
@@ -53,13 +57,26 @@ def stream_for(key: str, steps: int) -> dict:
 def replay(cls, kwargs, data, steps, checkpoints, budget) -> list[float | None]:
     obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
     act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
-    buf = cls(steps, obs_space, act_space, device="cpu", termination_fn=_never, seed=0,
-              **({"n_clusters": 1000} if cls is LCERReplayBuffer else {}), **kwargs)
+    buf = cls(
+        steps,
+        obs_space,
+        act_space,
+        device="cpu",
+        termination_fn=_never,
+        seed=0,
+        **({"n_clusters": 1000} if cls is LCERReplayBuffer else {}),
+        **kwargs,
+    )
     out: list[float | None] = []
     for t in range(steps):
-        buf.add(data["obs"][t : t + 1], data["next_obs"][t : t + 1], data["actions"][t : t + 1],
-                data["rewards"][t : t + 1], data["dones"][t : t + 1],
-                [{"TimeLimit.truncated": bool(data["truncated"][t])}])
+        buf.add(
+            data["obs"][t : t + 1],
+            data["next_obs"][t : t + 1],
+            data["actions"][t : t + 1],
+            data["rewards"][t : t + 1],
+            data["dones"][t : t + 1],
+            [{"TimeLimit.truncated": bool(data["truncated"][t])}],
+        )
         if t + 1 in checkpoints:
             out.append(buf.cluster_update_time)
         if buf.cluster_update_time > budget:
@@ -79,8 +96,9 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=None, help="substrings of method names")
     args = parser.parse_args()
     checkpoints = list(range(10_000, args.steps + 1, 10_000))
-    methods = {k: v for k, v in METHODS.items()
-               if not args.methods or any(m in k for m in args.methods)}
+    methods = {
+        k: v for k, v in METHODS.items() if not args.methods or any(m in k for m in args.methods)
+    }
     print(machine_line())
     header = "| env | method | " + " | ".join(f"{c // 1000}k" for c in checkpoints) + " |"
     lines = [header, "|" + "---|" * (len(checkpoints) + 2)]
@@ -93,8 +111,9 @@ def main() -> None:
             cum = replay(cls, kwargs, data, args.steps, checkpoints, args.budget)
             results[(key, name)] = cum
             cells = [f"{c:.2f}" if c is not None else f"> {args.budget:.0f}" for c in cum]
-            lines.append(f"| {ENVS[key]} ({n_updates} updates) | {name} | " + " | ".join(cells)
-                         + " |")
+            lines.append(
+                f"| {ENVS[key]} ({n_updates} updates) | {name} | " + " | ".join(cells) + " |"
+            )
             print(lines[-1], f"[{time.perf_counter() - start:.0f} s wall]", flush=True)
     print("\ncumulative cluster-update time in seconds\n")
     print("\n".join(lines))
@@ -103,8 +122,10 @@ def main() -> None:
         rm = results[("hopper", "k-Means refit, ours (LCER-RM)")][-1]
         knn = results[("hopper", "k-NN, faiss (NMER)")][-1]
         if rm is not None and knn is not None:
-            print(f"\nHopper {checkpoints[-1] // 1000}k: LCER-RM refit {rm:.2f} s, faiss kNN "
-                  f"{knn:.2f} s, ratio {rm / knn:.2f}")
+            print(
+                f"\nHopper {checkpoints[-1] // 1000}k: LCER-RM refit {rm:.2f} s, faiss kNN "
+                f"{knn:.2f} s, ratio {rm / knn:.2f}"
+            )
 
 
 def _figure(results, checkpoints, budget) -> None:

@@ -46,7 +46,8 @@ def main() -> None:
         seeds = initial_centers(x, args.k, np.random.default_rng(0))
         head = int(0.98 * n)
         warm_init = make_kmeans("faiss", args.k, max_iter=30).fit(
-            x[:head], seeds, np.random.default_rng(0))
+            x[:head], seeds, np.random.default_rng(0)
+        )
         for backend in KMEANS_BACKENDS:
             for it in args.iters:
                 km = make_kmeans(backend, args.k, max_iter=it)
@@ -58,8 +59,11 @@ def main() -> None:
                     rows.append((n, backend, protocol, it, spent, ratio))
                     if protocol == "warm" and ratio <= 1.01:
                         winners.setdefault((n, it), []).append((spent, backend))
-        print(f"n={n}: reference inertia {ref_inertia:.1f}, {ref.n_iter_} iterations, "
-              f"{ref_time:.1f} s", flush=True)
+        print(
+            f"n={n}: reference inertia {ref_inertia:.1f}, {ref.n_iter_} iterations, "
+            f"{ref_time:.1f} s",
+            flush=True,
+        )
     print("\n| n | backend | protocol | max_iter | time: s | inertia / sklearn |")
     print("|---|---|---|---|---|---|")
     for n, backend, protocol, it, spent, ratio in rows:

@@ -1,6 +1,6 @@
 """Record the real transition streams the cluster-update benchmarks replay (cached .npz).
 
-    python benchmarks/record_streams.py            # InvertedPendulum-v5 and Hopper-v5, 50k
+python benchmarks/record_streams.py            # InvertedPendulum-v5 and Hopper-v5, 50k
 """
 
 from __future__ import annotations
@@ -19,8 +19,10 @@ def main() -> None:
     for env_id in args.envs:
         start = time.perf_counter()
         data = record_stream(env_id, args.steps)
-        print(f"{env_id}: {len(data['obs'])} transitions, {int(data['dones'].sum())} episode "
-              f"ends, {time.perf_counter() - start:.0f} s")
+        print(
+            f"{env_id}: {len(data['obs'])} transitions, {int(data['dones'].sum())} episode "
+            f"ends, {time.perf_counter() - start:.0f} s"
+        )
 
 
 if __name__ == "__main__":

@@ -37,9 +37,17 @@ def main() -> None:
     print("|---|---|---|---|")
     result = {}
     for n in args.sizes:
-        buf = LCERReplayBuffer(n + args.episode, obs_space, act_space, device="cpu",
-                               variant="rm", n_clusters=1000, kmeans_backend=args.backend,
-                               termination_fn="Hopper-v5", seed=0)
+        buf = LCERReplayBuffer(
+            n + args.episode,
+            obs_space,
+            act_space,
+            device="cpu",
+            variant="rm",
+            n_clusters=1000,
+            kmeans_backend=args.backend,
+            termination_fn="Hopper-v5",
+            seed=0,
+        )
         reps = -(-n // len(base["obs"]))
         for key, arr in (("observations", "obs"), ("next_observations", "next_obs")):
             tiled = np.tile(base[arr], (reps, 1))[:n]
@@ -56,9 +64,14 @@ def main() -> None:
             src = slice(r * args.episode, (r + 1) * args.episode)
             for t in range(args.episode):
                 i = src.start + t
-                buf.add(base["obs"][i : i + 1], base["next_obs"][i : i + 1],
-                        base["actions"][i : i + 1], base["rewards"][i : i + 1],
-                        np.zeros(1, dtype=bool), [{}])
+                buf.add(
+                    base["obs"][i : i + 1],
+                    base["next_obs"][i : i + 1],
+                    base["actions"][i : i + 1],
+                    base["rewards"][i : i + 1],
+                    np.zeros(1, dtype=bool),
+                    [{}],
+                )
             fit = buf.model.kmeans.fit
             spent = []
 
@@ -76,8 +89,9 @@ def main() -> None:
             buf.model.kmeans.fit = fit
             buf.pos = n  # keep n stored for the next repeat
         result[n] = float(np.median(warm))
-        print(f"| {n:,} | {cold:.2f} | {np.median(warm):.3f} | {np.median(kmeans):.3f} |",
-              flush=True)
+        print(
+            f"| {n:,} | {cold:.2f} | {np.median(warm):.3f} | {np.median(kmeans):.3f} |", flush=True
+        )
     if 1_000_000 in result:
         print(f"\none warm LCER-RM refit at n = 1M, d = 14, k = 1000: {result[1_000_000]:.2f} s")
 

@@ -14,6 +14,7 @@ from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
+from lcer.buffers.mixup import standard_normal
 
 
 def filled(cls, data, n, **kwargs):
@@ -24,8 +25,14 @@ def filled(cls, data, n, **kwargs):
     buf = cls(n, obs_space, act_space, device="cpu", **kwargs)
     no_done = np.zeros(1, dtype=bool)  # store everything, then one cluster update
     for t in range(n):
-        buf.add(data["obs"][t : t + 1], data["next_obs"][t : t + 1], data["actions"][t : t + 1],
-                data["rewards"][t : t + 1], no_done, [{}])
+        buf.add(
+            data["obs"][t : t + 1],
+            data["next_obs"][t : t + 1],
+            data["actions"][t : t + 1],
+            data["rewards"][t : t + 1],
+            no_done,
+            [{}],
+        )
     buf.dones[:n, 0] = data["dones"][:n]
     if cls is not ReplayBuffer:
         buf.cluster_update()
@@ -47,19 +54,36 @@ def main() -> None:
         "NMER (k=10)": filled(NMERReplayBuffer, data, args.n),
     }
     sizes = (256, 5120)
-    times = {name: {s: median_time(lambda b=buf, s=s: b.sample(s), args.repeats) for s in sizes}
-             for name, buf in buffers.items()}
+    times = {
+        name: {s: median_time(lambda b=buf, s=s: b.sample(s), args.repeats) for s in sizes}
+        for name, buf in buffers.items()
+    }
     base = times["SB3 ReplayBuffer (uniform)"]
     print(f"\nsample() at n = {args.n}, median of {args.repeats} calls\n")
-    print("| buffer | 256: ms | 256: x uniform | 5120: ms | 5120: x uniform | 5120 vs 256 per transition |")
+    print(
+        "| buffer | 256: ms | 256: x uniform | 5120: ms | 5120: x uniform "
+        "| 5120 vs 256 per transition |"
+    )
     print("|---|---|---|---|---|---|")
     for name, t in times.items():
         per = (t[5120] / 5120) / (t[256] / 256)
-        print(f"| {name} | {t[256] * 1e3:.3f} | {t[256] / base[256]:.2f} | {t[5120] * 1e3:.3f} | "
-              f"{t[5120] / base[5120]:.2f} | {per:.2f} |")
+        print(
+            f"| {name} | {t[256] * 1e3:.3f} | {t[256] / base[256]:.2f} | {t[5120] * 1e3:.3f} | "
+            f"{t[5120] / base[5120]:.2f} | {per:.2f} |"
+        )
+    rng = np.random.default_rng(0)
+    shape = (5120, 2 * data["obs"].shape[1] + data["actions"].shape[1] + 1)
+    numpy_normal = median_time(lambda: rng.standard_normal(shape), args.repeats)
+    box_muller = median_time(lambda: standard_normal(rng, shape), args.repeats)
+    print(
+        f"\nLCER-CC noise {shape}: Generator.standard_normal {numpy_normal * 1e3:.3f} ms, "
+        f"float32 Box-Muller {box_muller * 1e3:.3f} ms ({numpy_normal / box_muller:.1f}x)"
+    )
     rm, cc = times["LCER-RM (k=1000)"][5120], times["LCER-CC (k=1000)"][5120]
-    print(f"\nsample(5120) vs SB3 uniform: LCER-RM {rm / base[5120]:.2f}x, "
-          f"LCER-CC {cc / base[5120]:.2f}x")
+    print(
+        f"\nsample(5120) vs SB3 uniform: LCER-RM {rm / base[5120]:.2f}x, "
+        f"LCER-CC {cc / base[5120]:.2f}x"
+    )
 
 
 if __name__ == "__main__":

@@ -145,17 +145,22 @@ class MixupReplayBuffer(ReplayBuffer):
 
     def gather(self, slots: np.ndarray) -> Transitions:
         """Raw stored transitions at flat slots (``slot = row * n_envs + env``)."""
+        # ``take`` along axis 0 is several times faster than fancy indexing here
         return Transitions(
-            self._flat(self.observations)[slots],
-            self._flat(self.actions)[slots],
-            self._flat(self.rewards)[slots],
-            self._flat(self.next_observations)[slots],
+            self._flat(self.observations).take(slots, axis=0),
+            self._flat(self.actions).take(slots, axis=0),
+            self._flat(self.rewards).take(slots, axis=0),
+            self._flat(self.next_observations).take(slots, axis=0),
         )
 
     def raw_z(self, slots: np.ndarray) -> np.ndarray:
         """Unstandardized (obs, action) rows of the given slots."""
         return np.concatenate(
-            [self._flat(self.observations)[slots], self._flat(self.actions)[slots]], axis=1
+            [
+                self._flat(self.observations).take(slots, axis=0),
+                self._flat(self.actions).take(slots, axis=0),
+            ],
+            axis=1,
         )
 
     def z(self, slots: np.ndarray) -> np.ndarray:
@@ -240,7 +245,7 @@ class MixupReplayBuffer(ReplayBuffer):
 
     def draw_lambda(self, size: int) -> np.ndarray:
         """LCER's mixup weight, ``lam ~ U[0, 1)``, one per synthetic transition."""
-        return self.rng.random(size)
+        return self.rng.random(size, dtype=np.float32)
 
     # ------------------------------------------------------------------------- hooks
     @property

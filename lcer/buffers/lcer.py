@@ -13,7 +13,7 @@ import torch as th
 from gymnasium import spaces
 
 from lcer.buffers.base import MixupReplayBuffer
-from lcer.buffers.mixup import Transitions, mixup
+from lcer.buffers.mixup import Transitions, mixup, standard_normal
 from lcer.clustering import (
     ASSIGN_BACKENDS,
     KMEANS_BACKENDS,
@@ -178,6 +178,8 @@ class ClusterCenterStats:
         self.count = np.zeros(n_clusters, dtype=np.int64)
         self.mean = np.zeros((n_clusters, feature_dim), dtype=np.float64)
         self.m2 = np.zeros((n_clusters, feature_dim), dtype=np.float64)
+        self.mean32 = np.zeros((n_clusters, feature_dim), dtype=np.float32)
+        self.noise_scale = np.zeros((n_clusters, feature_dim), dtype=np.float32)
 
     @property
     def ready(self) -> bool:
@@ -216,28 +218,32 @@ class ClusterCenterStats:
         self.mean += delta * w_new
         self.m2 += m2_b + delta**2 * w_cross
         self.count = n
+        # float32 sampling tables: mean and alpha * sigma per cluster (Eq. 4.3)
+        self.mean32 = self.mean.astype(np.float32)
+        self.noise_scale = (self.alpha * np.sqrt(self.m2 / np.maximum(n, 1)[:, None])).astype(
+            np.float32
+        )
 
     def synthesize(self, buf: MixupReplayBuffer, slots: np.ndarray) -> Transitions:
         sample = buf.gather(slots)
         if self.label_mode == "predict":
             labels = self.kmeans.predict(buf.z(slots))
         else:
-            labels = self.labels[slots].astype(np.int64)
-        has_stats = (labels >= 0) & (self.count[np.maximum(labels, 0)] > 0)
+            labels = self.labels.take(slots)
+        has_stats = (labels >= 0) & (self.count.take(np.maximum(labels, 0)) > 0)
         labels = np.maximum(labels, 0)
-        mu = self.mean[labels]
-        sigma = np.sqrt(self.m2[labels] / np.maximum(self.count[labels], 1)[:, None])
         # Eq. 4.3: x_cc = mu + alpha * N(0, 1) * sigma, per component
-        x_cc = mu + self.alpha * buf.rng.standard_normal(mu.shape) * sigma
+        x_cc = standard_normal(buf.rng, (len(labels), self.mean32.shape[1]))
+        x_cc *= self.noise_scale.take(labels, axis=0)
+        x_cc += self.mean32.take(labels, axis=0)
         d_obs, d_act = buf.obs_dim, buf.action_dim
-        center = Transitions(
-            x_cc[:, :d_obs],
-            x_cc[:, d_obs : d_obs + d_act],
-            x_cc[:, d_obs + d_act],
-            x_cc[:, d_obs + d_act + 1 :],
-        )
+        parts = np.split(x_cc, [d_obs, d_obs + d_act, d_obs + d_act + 1], axis=1)
+        obs_cc, act_cc, rew_cc, next_cc = (np.ascontiguousarray(p) for p in parts)
+        center = Transitions(obs_cc, act_cc, rew_cc[:, 0], next_cc)
         # Eq. 4.4: x = lam * x_cc + (1 - lam) * x_s; no partner without cluster stats
-        lam = np.where(has_stats, buf.draw_lambda(len(slots)), 0.0)
+        lam = buf.draw_lambda(len(slots))
+        if not has_stats.all():
+            lam = np.where(has_stats, lam, np.float32(0.0))
         out = mixup(sample, center, lam)
         actions = np.clip(out.actions, buf.action_low, buf.action_high)
         return out._replace(actions=actions)

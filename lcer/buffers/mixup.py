@@ -19,17 +19,39 @@ class Transitions(NamedTuple):
 def mixup(a: Transitions, b: Transitions, lam: np.ndarray) -> Transitions:
     """``x = lam * b + (1 - lam) * a`` for obs, action and reward, one ``lam`` per row.
 
-    The next state is rebuilt from the interpolated state delta, ``s' = s + delta`` with
-    ``delta = lam * (s'_b - s_b) + (1 - lam) * (s'_a - s_a)``, as in the thesis' code. With one
-    shared ``lam`` this equals interpolating ``s'`` directly, up to rounding; keeping the delta
-    form makes the dynamics prior explicit. A row mixed with itself comes back unchanged.
+    The next state is ``s' = s + delta`` with the state delta ``delta = s' - s`` interpolated
+    by the same ``lam``, as in the thesis' code. Since ``lam`` is shared, ``s + delta`` equals
+    ``s'_a + lam * (s'_b - s'_a)``, which is how it is computed: fewer passes, and a row mixed
+    with itself comes back bit for bit.
     """
-    lam = np.asarray(lam).reshape(-1, 1)
-    obs = a.observations + lam * (b.observations - a.observations)
-    actions = a.actions + lam * (b.actions - a.actions)
-    rewards = a.rewards + lam[:, 0] * (b.rewards - a.rewards)
-    delta_a = a.next_observations - a.observations
-    delta_b = b.next_observations - b.observations
-    # s + delta, arranged as s'_a + lam * (...) so that a == b returns s'_a bit for bit
-    next_obs = a.next_observations + lam * ((b.observations - a.observations) + (delta_b - delta_a))
-    return Transitions(obs, actions, rewards, next_obs)
+    lam = np.asarray(lam, dtype=np.float32).reshape(-1, 1)
+
+    def lerp(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        out = np.subtract(y, x)
+        out *= lam if out.ndim == 2 else lam[:, 0]
+        out += x
+        return out
+
+    return Transitions(
+        lerp(a.observations, b.observations),
+        lerp(a.actions, b.actions),
+        lerp(a.rewards, b.rewards),
+        lerp(a.next_observations, b.next_observations),
+    )
+
+
+def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """N(0, 1) samples in float32 by the Box-Muller transform.
+
+    About 2.5x faster than ``Generator.standard_normal`` for LCER-CC's per-component noise
+    (``benchmarks/sampling_cost.py`` prints both); float32 uniforms bound ``|z|`` by 5.8.
+    """
+    n = int(np.prod(shape))
+    half = (n + 1) // 2
+    u = rng.random((2, half), dtype=np.float32)
+    radius = np.sqrt(np.float32(-2.0) * np.log1p(-u[0]))
+    angle = np.float32(2.0 * np.pi) * u[1]
+    out = np.empty(2 * half, dtype=np.float32)
+    np.multiply(radius, np.cos(angle), out=out[:half])
+    np.multiply(radius, np.sin(angle), out=out[half:])
+    return out[:n].reshape(shape)

@@ -92,7 +92,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
 
     def draw_lambda(self, size: int) -> np.ndarray:
         """NMER's mixup weight, ``lam ~ Beta(alpha, alpha)``."""
-        return self.rng.beta(self.mixup_alpha, self.mixup_alpha, size=size)
+        return self.rng.beta(self.mixup_alpha, self.mixup_alpha, size=size).astype(np.float32)
 
     def _synthesize(self, slots: np.ndarray) -> Transitions:
         pick = self.rng.integers(0, self.n_neighbors, size=len(slots))
