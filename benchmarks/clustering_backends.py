@@ -4,8 +4,10 @@ scikit-learn's on real transitions.
 Data: Hopper-v5 transitions of an SBX SAC run (``record_streams.py``; a random-policy
 stream when ``--random``), standardized. Reference: scikit-learn ``KMeans`` (k-means++,
 n_init=1, up to 300 iterations). Two protocols per backend and iteration budget:
-*cold* (the same k-means++ seeds for every backend) and *warm* (the refit LCER-RM runs at
-every episode end: centers fitted on the first 98% of the data, refitted on all of it).
+*cold* (the same greedy k-means++ seeds for every backend, all data) and *warm* (what LCER-RM
+runs: a fit on the first 80% of the stream, then ten refits warm-started from the previous
+centers as the stream grows by 2% each; the inertia is that of the last refit on all data,
+the time the median of the ten refits).
 
     python benchmarks/clustering_backends.py [--n 10000 50000] [--k 1000]
 """
@@ -26,7 +28,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--n", nargs="+", type=int, default=[10_000, 50_000])
     parser.add_argument("--k", type=int, default=1000)
-    parser.add_argument("--iters", nargs="+", type=int, default=[5, 10, 20])
+    parser.add_argument("--iters", nargs="+", type=int, default=[3, 5, 10, 20])
     parser.add_argument("--random", action="store_true", help="random-policy transitions")
     args = parser.parse_args()
     print(machine_line())
@@ -44,30 +46,40 @@ def main() -> None:
         ref_time, ref_inertia = time.perf_counter() - start, ref.inertia_
         rows.append((n, "sklearn KMeans (reference)", "cold", ref.n_iter_, ref_time, 1.0))
         seeds = initial_centers(x, args.k, np.random.default_rng(0))
-        head = int(0.98 * n)
-        warm_init = make_kmeans("faiss", args.k, max_iter=30).fit(
-            x[:head], seeds, np.random.default_rng(0)
-        )
         for backend in KMEANS_BACKENDS:
             for it in args.iters:
                 km = make_kmeans(backend, args.k, max_iter=it)
-                for protocol, init in (("cold", seeds), ("warm", warm_init)):
+                start = time.perf_counter()
+                centers = km.fit(x, seeds, np.random.default_rng(1))
+                spent = time.perf_counter() - start
+                rows.append((n, backend, "cold", it, spent, inertia(x, centers) / ref_inertia))
+                centers = km.fit(x[: int(0.8 * n)], seeds, np.random.default_rng(1))
+                spent_warm = []
+                for step in range(1, 11):
+                    upto = int((0.8 + 0.02 * step) * n)
                     start = time.perf_counter()
-                    centers = km.fit(x, init, np.random.default_rng(1))
-                    spent = time.perf_counter() - start
-                    ratio = inertia(x, centers) / ref_inertia
-                    rows.append((n, backend, protocol, it, spent, ratio))
-                    if protocol == "warm" and ratio <= 1.01:
-                        winners.setdefault((n, it), []).append((spent, backend))
+                    centers = km.fit(x[:upto], centers, np.random.default_rng(step))
+                    spent_warm.append(time.perf_counter() - start)
+                spent = float(np.median(spent_warm))
+                ratio = inertia(x, centers) / ref_inertia
+                rows.append((n, backend, "warm", it, spent, ratio))
         print(
             f"n={n}: reference inertia {ref_inertia:.1f}, {ref.n_iter_} iterations, "
             f"{ref_time:.1f} s",
             flush=True,
         )
-    print("\n| n | backend | protocol | max_iter | time: s | inertia / sklearn |")
-    print("|---|---|---|---|---|---|")
+    # the decision: against scikit-learn's KMeans run under the same protocol and budget
+    same = {(n, p, it): r for n, b, p, it, _, r in rows if b == "sklearn"}
+    print(
+        "\n| n | backend | protocol | max_iter | time: s | inertia / converged sklearn "
+        "| inertia / sklearn, same protocol |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for n, backend, protocol, it, spent, ratio in rows:
-        print(f"| {n} | {backend} | {protocol} | {it} | {spent:.3f} | {ratio:.4f} |")
+        rel = ratio / same[(n, protocol, it)] if (n, protocol, it) in same else 1.0
+        print(f"| {n} | {backend} | {protocol} | {it} | {spent:.3f} | {ratio:.4f} | {rel:.4f} |")
+        if protocol == "warm" and rel <= 1.01:
+            winners.setdefault((n, it), []).append((spent, backend))
     print()
     for (n, it), cands in sorted(winners.items()):
         spent, backend = min(cands)

@@ -16,7 +16,7 @@ import scipy.sparse as sp
 from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
 from sklearn.neighbors import NearestNeighbors
 
-KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
+KMEANS_BACKENDS = ("lloyd", "lloyd-faiss", "faiss", "sklearn")
 MINIBATCH_BACKENDS = ("sculley", "sklearn")
 KNN_BACKENDS = ("faiss", "sklearn")
 ASSIGN_BACKENDS = ("faiss", "numpy")
@@ -38,10 +38,10 @@ class RunningZScore:
         self.eps = eps
 
     def update(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=np.float64).reshape(len(x), -1)
         n_b = len(x)
         if n_b == 0:
             return
+        x = np.asarray(x, dtype=np.float64).reshape(n_b, -1)
         mean_b = x.mean(axis=0)
         m2_b = ((x - mean_b) ** 2).sum(axis=0)
         n = self.count + n_b
@@ -118,12 +118,14 @@ def cluster_sums(x: np.ndarray, labels: np.ndarray, n_clusters: int) -> np.ndarr
 
 
 def initial_centers(x: np.ndarray, n_clusters: int, rng: np.random.Generator) -> np.ndarray:
-    """k-means++ seeding on a subsample (at most 20 points per cluster) for a cold start."""
-    n_seed = min(len(x), max(n_clusters, 20 * n_clusters))
+    """Greedy k-means++ seeding (scikit-learn's) on a subsample of 20 points per cluster.
+
+    Used once, for the cold first fit; later refits are warm-started, so the seeding decides
+    the local minimum a run stays in (``benchmarks/clustering_backends.py``).
+    """
+    n_seed = min(len(x), 20 * n_clusters)
     sub = x[rng.choice(len(x), size=n_seed, replace=False)] if n_seed < len(x) else x
-    centers, _ = kmeans_plusplus(
-        sub, n_clusters, n_local_trials=1, random_state=int(rng.integers(2**31 - 1))
-    )
+    centers, _ = kmeans_plusplus(sub, n_clusters, random_state=int(rng.integers(2**31 - 1)))
     return _as_rows(centers)
 
 
@@ -136,15 +138,21 @@ class KMeansBackend(Protocol):
 
 
 class LloydKMeans:
-    """Warm-started Lloyd iterations with matmul distances (numpy, chunked).
+    """Warm-started Lloyd iterations: nearest centers, then per-cluster means (sparse sums).
 
-    Stops when the squared center shift falls below ``tol`` times the mean feature variance
-    (scikit-learn's convention) or after ``max_iter`` iterations. Empty clusters move to the
-    points farthest from their centers.
+    The nearest-center step is a chunked numpy matmul (``assign_backend="numpy"``) or faiss'
+    exhaustive search (``"faiss"``). Stops when the squared center shift falls below ``tol``
+    times the mean feature variance (scikit-learn's convention) or after ``max_iter``
+    iterations, so a warm start that is already converged costs one or two passes. Empty
+    clusters move to the points farthest from their centers.
     """
 
-    def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
+    def __init__(
+        self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4, assign_backend: str = "numpy"
+    ) -> None:
         self.n_clusters, self.max_iter, self.tol = n_clusters, max_iter, tol
+        self.assign_backend = assign_backend
+        self.n_iter = 0
 
     def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         x = _as_rows(x)
@@ -152,8 +160,9 @@ class LloydKMeans:
             _as_rows(init).copy() if init is not None else initial_centers(x, self.n_clusters, rng)
         )
         tol = self.tol * float(x.var(axis=0).mean())
-        for _ in range(self.max_iter):
-            labels, dist = _nearest_numpy(x, centers)
+        for n_iter in range(1, self.max_iter + 1):
+            self.n_iter = n_iter
+            labels, dist = nearest_center(x, centers, self.assign_backend)
             counts = np.bincount(labels, minlength=self.n_clusters)
             new = cluster_sums(x, labels, self.n_clusters)
             filled = counts > 0
@@ -172,7 +181,7 @@ class LloydKMeans:
 class FaissKMeans:
     """faiss' k-means (``niter`` fixed iterations, no sub-sampling), warm-started."""
 
-    def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
+    def __init__(self, n_clusters: int, max_iter: int = 20) -> None:
         self.n_clusters, self.max_iter = n_clusters, max_iter
 
     def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
@@ -212,11 +221,20 @@ class SklearnKMeans:
 
 
 def make_kmeans(backend: str, n_clusters: int, max_iter: int = 20, tol: float = 1e-4):
-    """A :class:`KMeansBackend` by name: ``"lloyd"`` (ours), ``"faiss"`` or ``"sklearn"``."""
-    classes = {"lloyd": LloydKMeans, "faiss": FaissKMeans, "sklearn": SklearnKMeans}
-    if backend not in classes:
-        raise ValueError(f"kmeans_backend must be one of {KMEANS_BACKENDS}, got {backend!r}")
-    return classes[backend](n_clusters, max_iter=max_iter, tol=tol)
+    """A :class:`KMeansBackend` by name.
+
+    ``"lloyd"`` (ours, numpy matmul distances), ``"lloyd-faiss"`` (ours, faiss search for the
+    nearest centers), ``"faiss"`` (faiss' k-means, fixed iterations) or ``"sklearn"``.
+    """
+    if backend == "lloyd":
+        return LloydKMeans(n_clusters, max_iter=max_iter, tol=tol, assign_backend="numpy")
+    if backend == "lloyd-faiss":
+        return LloydKMeans(n_clusters, max_iter=max_iter, tol=tol, assign_backend="faiss")
+    if backend == "faiss":
+        return FaissKMeans(n_clusters, max_iter=max_iter)
+    if backend == "sklearn":
+        return SklearnKMeans(n_clusters, max_iter=max_iter, tol=tol)
+    raise ValueError(f"kmeans_backend must be one of {KMEANS_BACKENDS}, got {backend!r}")
 
 
 class SculleyMiniBatchKMeans:

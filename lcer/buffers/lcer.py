@@ -262,7 +262,8 @@ class LCERReplayBuffer(MixupReplayBuffer):
     :param max_fit_samples: LCER-RM fits k-means on a uniform subsample of at most this many
         stored transitions, then labels all of them.
     :param kmeans_backend: LCER-RM's k-means, ``"faiss"`` (default), ``"lloyd"``, ``"sklearn"``.
-    :param kmeans_max_iter: iterations per LCER-RM refit (warm-started from the last centers).
+    :param kmeans_max_iter: iterations per LCER-RM refit, warm-started from the last centers
+        (5: within 0.2% of a converged scikit-learn fit, ``benchmarks/clustering_backends.py``).
     :param minibatch_backend: LCER-CC's online k-means, ``"sculley"`` (default) or ``"sklearn"``.
     :param label_mode: LCER-CC: ``"stored"`` label per transition, or ``"predict"`` per sample.
     :param assign_backend: nearest-center search, ``"faiss"`` (default) or ``"numpy"``.
@@ -289,7 +290,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
         kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
-        kmeans_max_iter: int = 20,
+        kmeans_max_iter: int = 5,
         minibatch_backend: str = "sculley",
         label_mode: str = "stored",
         assign_backend: str = "faiss",
