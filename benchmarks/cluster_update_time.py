@@ -92,7 +92,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--envs", nargs="+", choices=list(ENVS), default=list(ENVS))
     parser.add_argument("--steps", type=int, default=50_000)
-    parser.add_argument("--budget", type=float, default=300.0, help="seconds per method")
+    parser.add_argument("--budget", type=float, default=120.0, help="seconds per method")
     parser.add_argument("--methods", nargs="+", default=None, help="substrings of method names")
     args = parser.parse_args()
     checkpoints = list(range(10_000, args.steps + 1, 10_000))

@@ -63,6 +63,8 @@ class RandomMemberClusters:
     ) -> None:
         self.n_clusters = n_clusters
         self.kmeans = make_kmeans(kmeans_backend, n_clusters, max_iter=max_iter)
+        # the cold first fit starts from k-means++ seeds and gets more iterations, once
+        self.kmeans_cold = make_kmeans(kmeans_backend, n_clusters, max_iter=max(max_iter, 20))
         self.max_fit_samples = max_fit_samples
         self.assign_backend = assign_backend
         self.centers: np.ndarray | None = None
@@ -95,12 +97,13 @@ class RandomMemberClusters:
             if n > self.max_fit_samples
             else np.arange(n)
         )
-        init = None
-        if self.centers is not None:
+        if self.centers is None:
+            self.centers = self.kmeans_cold.fit(buf.z(fit_slots), None, buf.rng)
+        else:
             # previous centers, carried into the updated standardization
             raw = self.centers * self.center_std + self.center_mean
             init = ((raw - buf.zscore.mean) / buf.zscore.std).astype(np.float32)
-        self.centers = self.kmeans.fit(buf.z(fit_slots), init, buf.rng)
+            self.centers = self.kmeans.fit(buf.z(fit_slots), init, buf.rng)
         self.center_mean, self.center_std = buf.zscore.mean.copy(), buf.zscore.std.copy()
         labels, _ = nearest_center(buf.z(np.arange(n)), self.centers, self.assign_backend)
         self.labels[:n] = labels
