@@ -7,7 +7,10 @@ n_init=1, up to 300 iterations). Two protocols per backend and iteration budget:
 *cold* (the same greedy k-means++ seeds for every backend, all data) and *warm* (what LCER-RM
 runs: a fit on the first 80% of the stream, then ten refits warm-started from the previous
 centers as the stream grows by 2% each; the inertia is that of the last refit on all data,
-the time the median of the ten refits).
+the time the median of the ten refits). The decision comes from a third protocol,
+*stream*: LCER-RM itself replays the 50k-step stream with a refit at each of its episode
+ends; at 10k, 30k and 50k steps its centers' inertia on everything stored is compared with
+a converged scikit-learn fit of the same data, and the cumulative refit time is reported.
 
     python benchmarks/clustering_backends.py [--n 10000 50000] [--k 1000]
 """
@@ -19,9 +22,48 @@ import time
 
 import numpy as np
 from _common import machine_line, random_stream, record_stream
+from gymnasium import spaces
 from sklearn.cluster import KMeans
 
+from lcer import LCERReplayBuffer
 from lcer.clustering import KMEANS_BACKENDS, RunningZScore, inertia, initial_centers, make_kmeans
+
+
+def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
+    """Per backend: (checkpoint, inertia / converged sklearn, cumulative refit seconds)."""
+    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
+    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    refs: dict[int, float] = {}
+    out = []
+    for backend in KMEANS_BACKENDS:
+        buf = LCERReplayBuffer(
+            checkpoints[-1],
+            obs_space,
+            act_space,
+            device="cpu",
+            variant="rm",
+            n_clusters=k,
+            kmeans_backend=backend,
+            termination_fn="Hopper-v5",
+            seed=0,
+        )
+        for t in range(checkpoints[-1]):
+            buf.add(
+                data["obs"][t : t + 1],
+                data["next_obs"][t : t + 1],
+                data["actions"][t : t + 1],
+                data["rewards"][t : t + 1],
+                data["dones"][t : t + 1],
+                [{}],
+            )
+            if t + 1 in checkpoints:
+                z = buf.z(np.arange(buf.n_stored))
+                if t + 1 not in refs:
+                    refs[t + 1] = KMeans(k, n_init=1, random_state=0).fit(z).inertia_
+                ratio = inertia(z, buf.model.centers) / refs[t + 1]
+                out.append((backend, t + 1, ratio, buf.cluster_update_time, buf.n_cluster_updates))
+        print(f"stream protocol, {backend}: done", flush=True)
+    return out
 
 
 def main() -> None:
@@ -84,6 +126,24 @@ def main() -> None:
     for (n, it), cands in sorted(winners.items()):
         spent, backend = min(cands)
         print(f"n={n}, max_iter={it}: fastest within 1% (warm refit): {backend} ({spent:.3f} s)")
+    checkpoints = [10_000, 30_000, 50_000]
+    stream = stream_protocol(data, args.k, checkpoints)
+    print(
+        "\nstream protocol: LCER-RM (default kmeans_max_iter) replaying Hopper-v5, refit per "
+        "episode\n"
+    )
+    print("| backend | step | updates | inertia / converged sklearn | cumulative refit: s |")
+    print("|---|---|---|---|---|")
+    for backend, step, ratio, spent, n_up in stream:
+        print(f"| {backend} | {step} | {n_up} | {ratio:.4f} | {spent:.2f} |")
+    final = {
+        b: (spent, max(r for bb, _, r, _, _ in stream if bb == b))
+        for b, step, _, spent, _ in stream
+        if step == checkpoints[-1]
+    }
+    ok = {b: spent for b, (spent, worst) in final.items() if worst <= 1.01}
+    best = min(ok, key=ok.get) if ok else "none"
+    print(f"\ndefault: fastest backend within 1% of scikit-learn at every checkpoint: {best}")
 
 
 if __name__ == "__main__":

@@ -16,10 +16,12 @@ import scipy.sparse as sp
 from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
 from sklearn.neighbors import NearestNeighbors
 
-KMEANS_BACKENDS = ("lloyd", "lloyd-faiss", "faiss", "sklearn")
+KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
 MINIBATCH_BACKENDS = ("sculley", "sklearn")
 KNN_BACKENDS = ("faiss", "sklearn")
-ASSIGN_BACKENDS = ("faiss", "numpy")
+ASSIGN_BACKENDS = ("auto", "faiss", "numpy")
+# below this many query rows numpy's matmul beats faiss' search (benchmarks/refit_scale.py)
+_AUTO_FAISS_MIN_ROWS = 16_384
 # distance matrices are computed in row chunks of about this many float32 entries
 _CHUNK_ENTRIES = 1 << 22
 
@@ -90,12 +92,17 @@ def _nearest_faiss(x: np.ndarray, centers: np.ndarray) -> tuple[np.ndarray, np.n
 
 
 def nearest_center(
-    x: np.ndarray, centers: np.ndarray, backend: str = "faiss"
+    x: np.ndarray, centers: np.ndarray, backend: str = "auto"
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Label of the nearest center for each row of ``x`` and its squared distance."""
+    """Label of the nearest center for each row of ``x`` and its squared distance.
+
+    ``"auto"`` takes numpy for fewer than 16 384 rows and faiss above (measured crossover).
+    """
     x, centers = _as_rows(x), _as_rows(centers)
     if len(x) == 0:
         return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.float32)
+    if backend == "auto":
+        backend = "faiss" if len(x) >= _AUTO_FAISS_MIN_ROWS else "numpy"
     if backend == "faiss":
         return _nearest_faiss(x, centers)
     if backend == "numpy":
@@ -129,8 +136,42 @@ def initial_centers(x: np.ndarray, n_clusters: int, rng: np.random.Generator) ->
     return _as_rows(centers)
 
 
+def relocate_weakest(
+    x: np.ndarray,
+    centers: np.ndarray,
+    labels: np.ndarray,
+    dist: np.ndarray,
+    fraction: float,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Move the ``fraction`` of centers that explain the least error to data points drawn with
+    probability proportional to their squared distance (k-means++'s D^2 rule).
+
+    Lloyd iterations only move centers locally, so warm-started refits cannot follow data
+    that drifts into regions the centers never covered (a learning policy's states do);
+    on a replayed Hopper-v5 stream, 5% per refit brings the warm refits from 21-39% above a
+    converged fit to within about 1% (``benchmarks/clustering_backends.py``).
+    """
+    n_move = int(fraction * len(centers))
+    if n_move == 0 or np.count_nonzero(dist) < n_move:
+        return centers
+    sse = np.bincount(labels, weights=dist, minlength=len(centers))
+    weakest = np.argpartition(sse, n_move)[:n_move]
+    p = dist.astype(np.float64)
+    p /= p.sum()
+    centers = centers.copy()
+    centers[weakest] = x[rng.choice(len(x), size=n_move, replace=False, p=p)]
+    return centers
+
+
 class KMeansBackend(Protocol):
-    """Full k-means: returns the centers fitted to ``x``, warm-started from ``init``."""
+    """Full k-means: returns the centers fitted to ``x``, warm-started from ``init``.
+
+    After ``fit``, ``labels_`` holds the nearest-center labels of ``x`` for the returned
+    centers when the backend has them for free, else ``None``.
+    """
+
+    labels_: np.ndarray | None
 
     def fit(
         self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator
@@ -140,29 +181,44 @@ class KMeansBackend(Protocol):
 class LloydKMeans:
     """Warm-started Lloyd iterations: nearest centers, then per-cluster means (sparse sums).
 
-    The nearest-center step is a chunked numpy matmul (``assign_backend="numpy"``) or faiss'
-    exhaustive search (``"faiss"``). Stops when the squared center shift falls below ``tol``
-    times the mean feature variance (scikit-learn's convention) or after ``max_iter``
-    iterations, so a warm start that is already converged costs one or two passes. Empty
-    clusters move to the points farthest from their centers.
+    With ``relocate_fraction`` a warm start first moves its weakest centers
+    (:func:`relocate_weakest`).
+
+    The nearest-center step is :func:`nearest_center` (chunked numpy matmul or faiss search).
+    Stops when the squared center shift falls below ``tol`` times the mean feature variance
+    (scikit-learn's convention) or after ``max_iter`` iterations: a warm start from nearly
+    converged centers costs one or two passes. Every pass assigns against the current
+    centers, so ``labels_`` are exact for the returned centers. Empty clusters move to the
+    points farthest from their centers.
     """
 
     def __init__(
-        self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4, assign_backend: str = "numpy"
+        self,
+        n_clusters: int,
+        max_iter: int = 20,
+        tol: float = 1e-4,
+        assign_backend: str = "auto",
+        relocate_fraction: float = 0.0,
     ) -> None:
         self.n_clusters, self.max_iter, self.tol = n_clusters, max_iter, tol
         self.assign_backend = assign_backend
+        self.relocate_fraction = relocate_fraction
         self.n_iter = 0
+        self.labels_: np.ndarray | None = None
 
     def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         x = _as_rows(x)
-        centers = (
-            _as_rows(init).copy() if init is not None else initial_centers(x, self.n_clusters, rng)
-        )
+        if init is None:
+            init = initial_centers(x, self.n_clusters, rng)
+        centers = _as_rows(init).copy()
         tol = self.tol * float(x.var(axis=0).mean())
-        for n_iter in range(1, self.max_iter + 1):
-            self.n_iter = n_iter
+        labels, dist = nearest_center(x, centers, self.assign_backend)
+        if self.relocate_fraction:
+            centers = relocate_weakest(x, centers, labels, dist, self.relocate_fraction, rng)
             labels, dist = nearest_center(x, centers, self.assign_backend)
+        self.n_iter = 0
+        while self.n_iter < self.max_iter:
+            self.n_iter += 1
             counts = np.bincount(labels, minlength=self.n_clusters)
             new = cluster_sums(x, labels, self.n_clusters)
             filled = counts > 0
@@ -171,15 +227,20 @@ class LloydKMeans:
             if len(empty):
                 far = np.argpartition(dist, -len(empty))[-len(empty) :]
                 new[empty] = x[far]
+            new = new.astype(np.float32)
             shift = float(((new - centers) ** 2).sum())
-            centers = new.astype(np.float32)
+            centers = new
+            labels, dist = nearest_center(x, centers, self.assign_backend)
             if shift <= tol and not len(empty):
                 break
+        self.labels_ = labels
         return centers
 
 
 class FaissKMeans:
     """faiss' k-means (``niter`` fixed iterations, no sub-sampling), warm-started."""
+
+    labels_ = None
 
     def __init__(self, n_clusters: int, max_iter: int = 20) -> None:
         self.n_clusters, self.max_iter = n_clusters, max_iter
@@ -205,6 +266,7 @@ class SklearnKMeans:
 
     def __init__(self, n_clusters: int, max_iter: int = 20, tol: float = 1e-4) -> None:
         self.n_clusters, self.max_iter, self.tol = n_clusters, max_iter, tol
+        self.labels_: np.ndarray | None = None
 
     def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         x = _as_rows(x)
@@ -217,19 +279,57 @@ class SklearnKMeans:
             random_state=int(rng.integers(2**31 - 1)),
         )
         km.fit(x)
+        self.labels_ = km.labels_.astype(np.int64)
         return _as_rows(km.cluster_centers_)
 
 
-def make_kmeans(backend: str, n_clusters: int, max_iter: int = 20, tol: float = 1e-4):
-    """A :class:`KMeansBackend` by name.
+def make_kmeans(
+    backend: str,
+    n_clusters: int,
+    max_iter: int = 20,
+    tol: float = 1e-4,
+    assign_backend: str = "auto",
+    relocate_fraction: float = 0.0,
+) -> KMeansBackend:
+    """A :class:`KMeansBackend` by name: ``"lloyd"`` (ours; its nearest-center step uses
+    ``assign_backend``), ``"faiss"`` (faiss' k-means, fixed iterations) or ``"sklearn"``.
 
-    ``"lloyd"`` (ours, numpy matmul distances), ``"lloyd-faiss"`` (ours, faiss search for the
-    nearest centers), ``"faiss"`` (faiss' k-means, fixed iterations) or ``"sklearn"``.
+    ``relocate_fraction`` (warm starts only) is built into ours; the others get it as an
+    extra nearest-center pass before their fit.
     """
     if backend == "lloyd":
-        return LloydKMeans(n_clusters, max_iter=max_iter, tol=tol, assign_backend="numpy")
-    if backend == "lloyd-faiss":
-        return LloydKMeans(n_clusters, max_iter=max_iter, tol=tol, assign_backend="faiss")
+        return LloydKMeans(
+            n_clusters,
+            max_iter,
+            tol,
+            assign_backend=assign_backend,
+            relocate_fraction=relocate_fraction,
+        )
+    inner = _make_library_kmeans(backend, n_clusters, max_iter, tol)
+    if relocate_fraction:
+        return _RelocatingKMeans(inner, relocate_fraction, assign_backend)
+    return inner
+
+
+class _RelocatingKMeans:
+    """A library k-means whose warm starts first move the weakest centers."""
+
+    def __init__(self, inner: KMeansBackend, fraction: float, assign_backend: str) -> None:
+        self.inner, self.fraction, self.assign_backend = inner, fraction, assign_backend
+
+    @property
+    def labels_(self) -> np.ndarray | None:
+        return self.inner.labels_
+
+    def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        if init is not None:
+            x, init = _as_rows(x), _as_rows(init)
+            labels, dist = nearest_center(x, init, self.assign_backend)
+            init = relocate_weakest(x, init, labels, dist, self.fraction, rng)
+        return self.inner.fit(x, init, rng)
+
+
+def _make_library_kmeans(backend: str, n_clusters: int, max_iter: int, tol: float):
     if backend == "faiss":
         return FaissKMeans(n_clusters, max_iter=max_iter)
     if backend == "sklearn":
@@ -246,7 +346,7 @@ class SculleyMiniBatchKMeans:
     ``c <- (v_old c + sum x) / (v_old + m)``, which is what this vectorized version computes.
     """
 
-    def __init__(self, n_clusters: int, assign_backend: str = "faiss") -> None:
+    def __init__(self, n_clusters: int, assign_backend: str = "auto") -> None:
         self.n_clusters = n_clusters
         self.assign_backend = assign_backend
         self.centers: np.ndarray | None = None
@@ -279,7 +379,7 @@ class SculleyMiniBatchKMeans:
 class SklearnMiniBatchKMeans:
     """scikit-learn's ``MiniBatchKMeans.partial_fit`` (the thesis' LCER-CC implementation)."""
 
-    def __init__(self, n_clusters: int, assign_backend: str = "faiss") -> None:
+    def __init__(self, n_clusters: int, assign_backend: str = "auto") -> None:
         self.n_clusters = n_clusters
         self.assign_backend = assign_backend
         self.model: MiniBatchKMeans | None = None
@@ -306,7 +406,7 @@ class SklearnMiniBatchKMeans:
         return nearest_center(x, self.centers, self.assign_backend)[0]
 
 
-def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "faiss"):
+def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "auto"):
     """An online k-means by name: ``"sculley"`` (ours, vectorized) or ``"sklearn"``."""
     classes = {"sculley": SculleyMiniBatchKMeans, "sklearn": SklearnMiniBatchKMeans}
     if backend not in classes:

@@ -107,3 +107,31 @@ def test_bad_backend_names_raise():
         knn_indices(np.zeros((4, 2)), 2, "annoy")
     with pytest.raises(ValueError, match="assign_backend"):
         nearest_center(np.zeros((4, 2)), np.zeros((2, 2)), "cuda")
+
+
+def test_relocate_weakest_moves_lowest_error_centers_onto_data(rng):
+    from lcer.clustering import relocate_weakest
+
+    x = rng.normal(size=(2000, 3)).astype(np.float32)
+    centers = x[:50].copy()
+    labels, dist = nearest_center(x, centers)
+    moved = relocate_weakest(x, centers, labels, dist, 0.1, rng)
+    changed = np.flatnonzero((moved != centers).any(axis=1))
+    sse = np.bincount(labels, weights=dist, minlength=50)
+    assert set(changed) <= set(np.argsort(sse)[:5]) and len(changed) >= 4
+    on_data = (np.abs(moved[changed][:, None] - x[None]).max(-1) == 0).any(axis=1)
+    assert on_data.all()
+    assert relocate_weakest(x, centers, labels, dist, 0.0, rng) is centers
+
+
+def test_warm_lloyd_with_relocation_follows_drifting_data(rng):
+    """Centers fitted on region A; most data now lies in a far region B."""
+    a = rng.normal(size=(500, 2)).astype(np.float32)
+    b = (rng.normal(size=(4000, 2)) + 30).astype(np.float32)
+    init = make_kmeans("lloyd", 20).fit(a, None, rng)
+    x = np.concatenate([a, b])
+    plain = make_kmeans("lloyd", 20, max_iter=5).fit(x, init, np.random.default_rng(0))
+    moved = make_kmeans("lloyd", 20, max_iter=5, relocate_fraction=0.2).fit(
+        x, init, np.random.default_rng(0)
+    )
+    assert inertia(x, moved) < 0.5 * inertia(x, plain)

@@ -228,6 +228,8 @@ def test_same_seed_same_samples(variant):
         ({"max_fit_samples": 0}, "max_fit_samples"),
         ({"kmeans_backend": "gpu"}, "kmeans_backend"),
         ({"label_mode": "x"}, "label_mode"),
+        ({"relocate_fraction": 1.0}, "relocate_fraction"),
+        ({"assign_backend": "gpu"}, "assign_backend"),
         ({"update_every": 0}, "update_every"),
         ({"termination_fn": 3}, "termination_fn"),
         ({"termination_fn": "Pendulum-v1"}, "termination_fn"),
@@ -277,3 +279,37 @@ def test_sample_cost_per_transition_does_not_grow_with_call_size(variant):
                 times.append(time.perf_counter() - start)
             per[size] = np.median(times) / size
     assert per[5120] <= per[256] * 1.2
+
+
+@pytest.mark.parametrize("variant", ["rm", "cc"])
+@pytest.mark.parametrize("backend", ["faiss", "lloyd", "sklearn"])
+def test_empty_clusters_with_duplicate_data(variant, backend):
+    """Three distinct transitions, ten clusters: most clusters stay empty, sampling works."""
+    buf = make(
+        LCERReplayBuffer,
+        variant=variant,
+        n_clusters=10,
+        buffer_size=60,
+        kmeans_backend=backend,
+        minibatch_backend="sculley",
+    )
+    points = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # scikit-learn warns about duplicate points
+        for t in range(60):
+            obs = points[t % 3][None]
+            buf.add(
+                obs,
+                obs + 0.01,
+                np.zeros((1, 2), np.float32),
+                np.array([float(t % 3)]),
+                np.array([t % 20 == 19]),
+                [{}],
+            )
+    assert buf.ready
+    obs, _, rew, nxt, _ = as_numpy(buf.sample(500))
+    assert np.isfinite(obs).all() and np.isfinite(nxt).all()
+    if variant == "rm":  # members of one cluster are identical copies: nothing moves
+        d = np.abs(obs[:, None] - points[None]).max(-1).min(1)
+        np.testing.assert_allclose(d, 0.0, atol=1e-12)
+        np.testing.assert_allclose(rew, np.abs(obs[:, None] - points[None]).max(-1).argmin(1))

@@ -28,7 +28,7 @@ from lcer.termination import TerminationFn
 VARIANTS = ("rm", "cc")
 LABEL_MODES = ("stored", "predict")
 # the default full k-means backend, chosen by benchmarks/clustering_backends.py
-DEFAULT_KMEANS_BACKEND = "faiss"
+DEFAULT_KMEANS_BACKEND = "lloyd"
 _PARTNER_RETRIES = 8
 
 
@@ -60,11 +60,20 @@ class RandomMemberClusters:
         max_iter: int,
         max_fit_samples: int,
         assign_backend: str,
+        relocate_fraction: float,
     ) -> None:
         self.n_clusters = n_clusters
-        self.kmeans = make_kmeans(kmeans_backend, n_clusters, max_iter=max_iter)
+        self.kmeans = make_kmeans(
+            kmeans_backend,
+            n_clusters,
+            max_iter=max_iter,
+            assign_backend=assign_backend,
+            relocate_fraction=relocate_fraction,
+        )
         # the cold first fit starts from k-means++ seeds and gets more iterations, once
-        self.kmeans_cold = make_kmeans(kmeans_backend, n_clusters, max_iter=max(max_iter, 20))
+        self.kmeans_cold = make_kmeans(
+            kmeans_backend, n_clusters, max_iter=max(max_iter, 20), assign_backend=assign_backend
+        )
         self.max_fit_samples = max_fit_samples
         self.assign_backend = assign_backend
         self.centers: np.ndarray | None = None
@@ -98,14 +107,17 @@ class RandomMemberClusters:
             else np.arange(n)
         )
         if self.centers is None:
-            self.centers = self.kmeans_cold.fit(buf.z(fit_slots), None, buf.rng)
+            kmeans, init = self.kmeans_cold, None
         else:
             # previous centers, carried into the updated standardization
             raw = self.centers * self.center_std + self.center_mean
-            init = ((raw - buf.zscore.mean) / buf.zscore.std).astype(np.float32)
-            self.centers = self.kmeans.fit(buf.z(fit_slots), init, buf.rng)
+            kmeans, init = self.kmeans, ((raw - buf.zscore.mean) / buf.zscore.std)
+        self.centers = kmeans.fit(buf.z(fit_slots), init, buf.rng)
         self.center_mean, self.center_std = buf.zscore.mean.copy(), buf.zscore.std.copy()
-        labels, _ = nearest_center(buf.z(np.arange(n)), self.centers, self.assign_backend)
+        if kmeans.labels_ is not None and len(fit_slots) == n:
+            labels = kmeans.labels_  # the fit saw every stored transition
+        else:
+            labels, _ = nearest_center(buf.z(np.arange(n)), self.centers, self.assign_backend)
         self.labels[:n] = labels
         self.members, self.offsets = _grouped(labels, self.n_clusters)
         self.stale[:n] = False
@@ -264,12 +276,16 @@ class LCERReplayBuffer(MixupReplayBuffer):
     :param alpha: LCER-CC's noise weight on the cluster std (Eq. 4.3).
     :param max_fit_samples: LCER-RM fits k-means on a uniform subsample of at most this many
         stored transitions, then labels all of them.
-    :param kmeans_backend: LCER-RM's k-means, ``"faiss"`` (default), ``"lloyd"``, ``"sklearn"``.
+    :param kmeans_backend: LCER-RM's k-means: ``"lloyd"`` (ours), ``"faiss"``, ``"sklearn"``.
     :param kmeans_max_iter: iterations per LCER-RM refit, warm-started from the last centers
         (5: within 0.2% of a converged scikit-learn fit, ``benchmarks/clustering_backends.py``).
+    :param relocate_fraction: LCER-RM: fraction of centers a warm refit first moves from where
+        they explain the least error to poorly covered data (D^2 sampling), so that the
+        clusters follow the policy's drifting state distribution; 0 disables it.
     :param minibatch_backend: LCER-CC's online k-means, ``"sculley"`` (default) or ``"sklearn"``.
     :param label_mode: LCER-CC: ``"stored"`` label per transition, or ``"predict"`` per sample.
-    :param assign_backend: nearest-center search, ``"faiss"`` (default) or ``"numpy"``.
+    :param assign_backend: nearest-center search: ``"auto"`` (numpy matmul for small batches,
+        faiss above 16 384 rows), ``"faiss"`` or ``"numpy"``.
 
     Until the first fit, and while fewer transitions than clusters are stored, ``sample``
     is uniform, like SB3's ``ReplayBuffer``. See :class:`MixupReplayBuffer` for the rest.
@@ -294,9 +310,10 @@ class LCERReplayBuffer(MixupReplayBuffer):
         seed: int | None = None,
         kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
         kmeans_max_iter: int = 5,
+        relocate_fraction: float = 0.05,
         minibatch_backend: str = "sculley",
         label_mode: str = "stored",
-        assign_backend: str = "faiss",
+        assign_backend: str = "auto",
     ) -> None:
         checks = [
             (variant in VARIANTS, "variant", f"one of {VARIANTS}", variant),
@@ -327,6 +344,12 @@ class LCERReplayBuffer(MixupReplayBuffer):
                 minibatch_backend,
             ),
             (label_mode in LABEL_MODES, "label_mode", f"one of {LABEL_MODES}", label_mode),
+            (
+                np.isfinite(relocate_fraction) and 0 <= relocate_fraction < 1,
+                "relocate_fraction",
+                "a number in [0, 1)",
+                relocate_fraction,
+            ),
             (
                 assign_backend in ASSIGN_BACKENDS,
                 "assign_backend",
@@ -365,6 +388,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
                 kmeans_max_iter,
                 max_fit_samples,
                 assign_backend,
+                relocate_fraction,
             )
         else:
             feature_dim = 2 * self.obs_dim + self.action_dim + 1
