@@ -92,3 +92,34 @@ def random_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | N
         "dones": done,
         "truncated": trunc,
     }
+
+
+def spaces_for(data: dict):
+    """Box observation and action spaces matching a recorded stream."""
+    from gymnasium import spaces
+
+    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
+    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    return obs_space, act_space
+
+
+def feed(buf, data: dict, steps: int, with_dones: bool = True):
+    """Add the first ``steps`` transitions of a stream, one ``add`` per env step.
+
+    Yields the number of transitions added after each step, so callers can read the buffer
+    at checkpoints (or stop early). ``with_dones=False`` stores no episode end, so that no
+    cluster update runs while filling.
+    """
+    no_done = np.zeros(1, dtype=bool)
+    for t in range(steps):
+        done = data["dones"][t : t + 1] if with_dones else no_done
+        info = [{"TimeLimit.truncated": bool(data["truncated"][t]) and with_dones}]
+        buf.add(
+            data["obs"][t : t + 1],
+            data["next_obs"][t : t + 1],
+            data["actions"][t : t + 1],
+            data["rewards"][t : t + 1],
+            done,
+            info,
+        )
+        yield t + 1

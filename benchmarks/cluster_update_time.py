@@ -18,20 +18,19 @@ import argparse
 import time
 
 import numpy as np
-from _common import RESULTS, machine_line, random_stream, record_stream
-from gymnasium import spaces
+from _common import RESULTS, feed, machine_line, random_stream, record_stream, spaces_for
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
 
 METHODS = {
     "mini-batch k-Means, sklearn partial_fit (LCER-CC, thesis)": (
         LCERReplayBuffer,
-        {"variant": "cc", "minibatch_backend": "sklearn"},
+        {"variant": "cc", "minibatch_backend": "sklearn", "assign_backend": "faiss"},
     ),
     "mini-batch k-Means, ours (LCER-CC)": (LCERReplayBuffer, {"variant": "cc"}),
     "k-Means refit, sklearn KMeans (LCER-RM)": (
         LCERReplayBuffer,
-        {"variant": "rm", "kmeans_backend": "sklearn"},
+        {"variant": "rm", "kmeans_backend": "sklearn", "assign_backend": "faiss"},
     ),
     "k-Means refit, ours (LCER-RM)": (LCERReplayBuffer, {"variant": "rm"}),
     "k-NN, sklearn (NMER)": (NMERReplayBuffer, {"knn_backend": "sklearn"}),
@@ -55,29 +54,14 @@ def stream_for(key: str, steps: int) -> dict:
 
 
 def replay(cls, kwargs, data, steps, checkpoints, budget) -> list[float | None]:
-    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
-    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    obs_space, act_space = spaces_for(data)
+    extra = {"n_clusters": 1000} if cls is LCERReplayBuffer else {}
     buf = cls(
-        steps,
-        obs_space,
-        act_space,
-        device="cpu",
-        termination_fn=_never,
-        seed=0,
-        **({"n_clusters": 1000} if cls is LCERReplayBuffer else {}),
-        **kwargs,
+        steps, obs_space, act_space, device="cpu", termination_fn=_never, seed=0, **extra, **kwargs
     )
     out: list[float | None] = []
-    for t in range(steps):
-        buf.add(
-            data["obs"][t : t + 1],
-            data["next_obs"][t : t + 1],
-            data["actions"][t : t + 1],
-            data["rewards"][t : t + 1],
-            data["dones"][t : t + 1],
-            [{"TimeLimit.truncated": bool(data["truncated"][t])}],
-        )
-        if t + 1 in checkpoints:
+    for added in feed(buf, data, steps):
+        if added in checkpoints:
             out.append(buf.cluster_update_time)
         if buf.cluster_update_time > budget:
             break

@@ -21,8 +21,7 @@ import argparse
 import time
 
 import numpy as np
-from _common import machine_line, random_stream, record_stream
-from gymnasium import spaces
+from _common import feed, machine_line, random_stream, record_stream, spaces_for
 from sklearn.cluster import KMeans
 
 from lcer import LCERReplayBuffer
@@ -31,8 +30,7 @@ from lcer.clustering import KMEANS_BACKENDS, RunningZScore, inertia, initial_cen
 
 def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
     """Per backend: (checkpoint, inertia / converged sklearn, cumulative refit seconds)."""
-    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
-    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    obs_space, act_space = spaces_for(data)
     refs: dict[int, float] = {}
     out = []
     for backend in KMEANS_BACKENDS:
@@ -47,21 +45,13 @@ def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
             termination_fn="Hopper-v5",
             seed=0,
         )
-        for t in range(checkpoints[-1]):
-            buf.add(
-                data["obs"][t : t + 1],
-                data["next_obs"][t : t + 1],
-                data["actions"][t : t + 1],
-                data["rewards"][t : t + 1],
-                data["dones"][t : t + 1],
-                [{}],
-            )
-            if t + 1 in checkpoints:
+        for added in feed(buf, data, checkpoints[-1]):
+            if added in checkpoints:
                 z = buf.z(np.arange(buf.n_stored))
-                if t + 1 not in refs:
-                    refs[t + 1] = KMeans(k, n_init=1, random_state=0).fit(z).inertia_
-                ratio = inertia(z, buf.model.centers) / refs[t + 1]
-                out.append((backend, t + 1, ratio, buf.cluster_update_time, buf.n_cluster_updates))
+                if added not in refs:
+                    refs[added] = KMeans(k, n_init=1, random_state=0).fit(z).inertia_
+                ratio = inertia(z, buf.model.centers) / refs[added]
+                out.append((backend, added, ratio, buf.cluster_update_time, buf.n_cluster_updates))
         print(f"stream protocol, {backend}: done", flush=True)
     return out
 
@@ -72,6 +62,7 @@ def main() -> None:
     parser.add_argument("--k", type=int, default=1000)
     parser.add_argument("--iters", nargs="+", type=int, default=[3, 5, 10, 20])
     parser.add_argument("--random", action="store_true", help="random-policy transitions")
+    parser.add_argument("--stream-only", action="store_true", help="only the deciding protocol")
     args = parser.parse_args()
     print(machine_line())
     n_max = max(args.n)
@@ -79,7 +70,7 @@ def main() -> None:
     raw = np.concatenate([data["obs"], data["actions"]], axis=1)
     rows = []
     winners = {}
-    for n in args.n:
+    for n in [] if args.stream_only else args.n:
         zs = RunningZScore(raw.shape[1])
         zs.update(raw[:n])
         x = zs.transform(raw[:n])
@@ -136,14 +127,20 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for backend, step, ratio, spent, n_up in stream:
         print(f"| {backend} | {step} | {n_up} | {ratio:.4f} | {spent:.2f} |")
-    final = {
-        b: (spent, max(r for bb, _, r, _, _ in stream if bb == b))
-        for b, step, _, spent, _ in stream
-        if step == checkpoints[-1]
-    }
-    ok = {b: spent for b, (spent, worst) in final.items() if worst <= 1.01}
+    # decision: within 1% of the scikit-learn backend under the same protocol, everywhere
+    sk = {step: r for b, step, r, _, _ in stream if b == "sklearn"}
+    ok = {}
+    for backend in KMEANS_BACKENDS:
+        mine = [(step, r, spent) for b, step, r, spent, _ in stream if b == backend]
+        worst = max(r / sk[step] for step, r, _ in mine)
+        print(
+            f"{backend}: worst inertia vs the scikit-learn backend {worst:.4f}, vs a converged "
+            f"fit {max(r for _, r, _ in mine):.4f}; cumulative refit {mine[-1][2]:.1f} s"
+        )
+        if worst <= 1.01:
+            ok[backend] = mine[-1][2]
     best = min(ok, key=ok.get) if ok else "none"
-    print(f"\ndefault: fastest backend within 1% of scikit-learn at every checkpoint: {best}")
+    print(f"\ndefault: fastest backend within 1% of scikit-learn's inertia: {best}")
 
 
 if __name__ == "__main__":

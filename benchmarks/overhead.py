@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from _common import machine_line, median_time, record_stream
+from _common import feed, machine_line, median_time, record_stream
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.logger import configure
 
@@ -25,15 +25,8 @@ from lcer import LCERReplayBuffer
 def fill(buf, data, n) -> float:
     """Add the stream (with its episode ends); returns the wall time spent in ``add``."""
     start = time.perf_counter()
-    for t in range(n):
-        buf.add(
-            data["obs"][t : t + 1],
-            data["next_obs"][t : t + 1],
-            data["actions"][t : t + 1],
-            data["rewards"][t : t + 1],
-            data["dones"][t : t + 1],
-            [{"TimeLimit.truncated": bool(data["truncated"][t])}],
-        )
+    for _ in feed(buf, data, n):
+        pass
     return time.perf_counter() - start
 
 

@@ -9,8 +9,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from _common import machine_line, median_time, random_stream
-from gymnasium import spaces
+from _common import feed, machine_line, median_time, random_stream, spaces_for
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
@@ -18,21 +17,13 @@ from lcer.buffers.mixup import standard_normal
 
 
 def filled(cls, data, n, **kwargs):
-    obs_space = spaces.Box(-np.inf, np.inf, shape=data["obs"].shape[1:], dtype=np.float64)
-    act_space = spaces.Box(-1.0, 1.0, shape=data["actions"].shape[1:], dtype=np.float32)
+    """A buffer holding the first ``n`` transitions; LCER/NMER get one update over all."""
+    obs_space, act_space = spaces_for(data)
     if cls is not ReplayBuffer:
         kwargs = {"termination_fn": "Hopper-v5", "seed": 0, **kwargs}
     buf = cls(n, obs_space, act_space, device="cpu", **kwargs)
-    no_done = np.zeros(1, dtype=bool)  # store everything, then one cluster update
-    for t in range(n):
-        buf.add(
-            data["obs"][t : t + 1],
-            data["next_obs"][t : t + 1],
-            data["actions"][t : t + 1],
-            data["rewards"][t : t + 1],
-            no_done,
-            [{}],
-        )
+    for _ in feed(buf, data, n, with_dones=False):
+        pass
     buf.dones[:n, 0] = data["dones"][:n]
     if cls is not ReplayBuffer:
         buf.cluster_update()

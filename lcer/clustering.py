@@ -337,7 +337,27 @@ def _make_library_kmeans(backend: str, n_clusters: int, max_iter: int, tol: floa
     raise ValueError(f"kmeans_backend must be one of {KMEANS_BACKENDS}, got {backend!r}")
 
 
-class SculleyMiniBatchKMeans:
+class _OnlineKMeans:
+    """What both online k-means share: the first-batch check and nearest-center labels."""
+
+    n_clusters: int
+    assign_backend: str
+    centers: np.ndarray | None
+
+    def _check_first_batch(self, x: np.ndarray) -> None:
+        if len(x) < self.n_clusters:
+            raise ValueError(
+                f"the first mini-batch needs at least n_clusters={self.n_clusters} rows, "
+                f"got {len(x)}"
+            )
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        if self.centers is None:
+            raise ValueError("predict: the mini-batch k-means has not seen a batch yet")
+        return nearest_center(x, self.centers, self.assign_backend)[0]
+
+
+class SculleyMiniBatchKMeans(_OnlineKMeans):
     """Mini-batch k-means of Sculley (thesis Algorithm C.7), one batch per cluster update.
 
     Centers start at randomly picked rows of the first batch with zero counts. For a batch,
@@ -355,11 +375,7 @@ class SculleyMiniBatchKMeans:
     def partial_fit(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         x = _as_rows(x)
         if self.centers is None:
-            if len(x) < self.n_clusters:
-                raise ValueError(
-                    f"the first mini-batch needs at least n_clusters={self.n_clusters} rows, "
-                    f"got {len(x)}"
-                )
+            self._check_first_batch(x)
             self.centers = x[rng.choice(len(x), size=self.n_clusters, replace=False)].copy()
         labels, _ = nearest_center(x, self.centers, self.assign_backend)
         m = np.bincount(labels, minlength=self.n_clusters)
@@ -371,12 +387,8 @@ class SculleyMiniBatchKMeans:
         self.counts = v
         return labels
 
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        assert self.centers is not None
-        return nearest_center(x, self.centers, self.assign_backend)[0]
 
-
-class SklearnMiniBatchKMeans:
+class SklearnMiniBatchKMeans(_OnlineKMeans):
     """scikit-learn's ``MiniBatchKMeans.partial_fit`` (the thesis' LCER-CC implementation)."""
 
     def __init__(self, n_clusters: int, assign_backend: str = "auto") -> None:
@@ -391,19 +403,12 @@ class SklearnMiniBatchKMeans:
     def partial_fit(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         x = _as_rows(x)
         if self.model is None:
-            if len(x) < self.n_clusters:
-                raise ValueError(
-                    f"the first mini-batch needs at least n_clusters={self.n_clusters} rows, "
-                    f"got {len(x)}"
-                )
+            self._check_first_batch(x)
             self.model = MiniBatchKMeans(
                 self.n_clusters, n_init=1, random_state=int(rng.integers(2**31 - 1))
             )
         self.model.partial_fit(x)
         return self.predict(x)
-
-    def predict(self, x: np.ndarray) -> np.ndarray:
-        return nearest_center(x, self.centers, self.assign_backend)[0]
 
 
 def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "auto"):
