@@ -33,7 +33,8 @@ def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
     obs_space, act_space = spaces_for(data)
     refs: dict[int, float] = {}
     out = []
-    for backend in KMEANS_BACKENDS:
+    for backend, relocate in [(b, 0.05) for b in KMEANS_BACKENDS] + [("lloyd", 0.0)]:
+        name = backend if relocate else f"{backend}, no relocation"
         buf = LCERReplayBuffer(
             checkpoints[-1],
             obs_space,
@@ -42,6 +43,7 @@ def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
             variant="rm",
             n_clusters=k,
             kmeans_backend=backend,
+            relocate_fraction=relocate,
             termination_fn="Hopper-v5",
             seed=0,
         )
@@ -51,8 +53,8 @@ def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
                 if added not in refs:
                     refs[added] = KMeans(k, n_init=1, random_state=0).fit(z).inertia_
                 ratio = inertia(z, buf.model.centers) / refs[added]
-                out.append((backend, added, ratio, buf.cluster_update_time, buf.n_cluster_updates))
-        print(f"stream protocol, {backend}: done", flush=True)
+                out.append((name, added, ratio, buf.cluster_update_time, buf.n_cluster_updates))
+        print(f"stream protocol, {name}: done", flush=True)
     return out
 
 
@@ -130,7 +132,7 @@ def main() -> None:
     # decision: within 1% of the scikit-learn backend under the same protocol, everywhere
     sk = {step: r for b, step, r, _, _ in stream if b == "sklearn"}
     ok = {}
-    for backend in KMEANS_BACKENDS:
+    for backend in [*KMEANS_BACKENDS, "lloyd, no relocation"]:
         mine = [(step, r, spent) for b, step, r, spent, _ in stream if b == backend]
         worst = max(r / sk[step] for step, r, _ in mine)
         print(
