@@ -195,8 +195,7 @@ class MixupReplayBuffer(ReplayBuffer):
     def cluster_update(self) -> None:
         """Feed the transitions stored since the last update to the z-score and the model."""
         start = time.perf_counter()
-        rows = np.unique(np.array(self._pending_rows, dtype=np.int64))
-        new_slots = self._row_slots(rows)
+        new_slots = self.pending_slots()
         self.zscore.update(self.raw_z(new_slots))
         self._update_model(new_slots)
         self._pending_rows.clear()

@@ -132,7 +132,9 @@ class RandomMemberClusters:
             self._recent_groups = (len(self.recent), slots[order], offsets)
         return self._recent_groups[1], self._recent_groups[2]
 
-    def draw_members(self, labels: np.ndarray, fallback: np.ndarray, rng) -> np.ndarray:
+    def draw_members(
+        self, labels: np.ndarray, fallback: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         """One uniformly drawn current member of each label's cluster (vectorized)."""
         recent, recent_offsets = self._recent()
         n_old = self.offsets[labels + 1] - self.offsets[labels]
