@@ -91,3 +91,26 @@ def test_env_without_known_termination_is_an_error():
 
 def _never(obs, action, next_obs):
     return np.zeros(len(obs), dtype=bool)
+
+
+def test_vecnormalize_and_multiple_envs():
+    """Synthetic samples pass through VecNormalize like SB3's own; two envs feed one buffer."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    env = VecNormalize(make_vec_env("InvertedPendulum-v5", n_envs=2, seed=0))
+    model = _agent("sb3", LCERReplayBuffer, {"variant": "rm", "n_clusters": 50}, env=env)
+    model.learn(600)
+    buf = model.replay_buffer
+    assert buf.n_envs == 2 and buf.ready and buf.n_stored == 600
+    state = buf.rng.bit_generator.state
+    raw = buf.sample(256)
+    buf.rng.bit_generator.state = state  # the same synthetic transitions, normalized
+    normed = buf.sample(256, env=env)
+    np.testing.assert_allclose(
+        normed.observations.numpy(), env.normalize_obs(raw.observations.numpy()), rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        normed.rewards.numpy(), env.normalize_reward(raw.rewards.numpy()), rtol=1e-5
+    )
+    np.testing.assert_array_equal(normed.dones.numpy(), raw.dones.numpy())
