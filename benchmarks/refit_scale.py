@@ -15,10 +15,11 @@ import argparse
 import time
 
 import numpy as np
-from _common import machine_line, random_stream
+from _common import machine_line, median_time, random_stream
 from gymnasium import spaces
 
 from lcer import LCERReplayBuffer
+from lcer.clustering import nearest_center
 
 
 def main() -> None:
@@ -92,6 +93,18 @@ def main() -> None:
         print(
             f"| {n:,} | {cold:.2f} | {np.median(warm):.3f} | {np.median(kmeans):.3f} |", flush=True
         )
+    print(
+        "\nnearest-center search, k = 1000 centers (the crossover behind assign_backend='auto')\n"
+    )
+    print("| rows | d | numpy matmul: ms | faiss: ms |")
+    print("|---|---|---|---|")
+    for d in (5, 14, 90):
+        centers = rng.normal(size=(1000, d)).astype(np.float32)
+        for rows in (1_000, 5_000, 20_000, 100_000):
+            x = rng.normal(size=(rows, d)).astype(np.float32)
+            t_np = median_time(lambda x=x, c=centers: nearest_center(x, c, "numpy"), 5)
+            t_fa = median_time(lambda x=x, c=centers: nearest_center(x, c, "faiss"), 5)
+            print(f"| {rows:,} | {d} | {t_np * 1e3:.2f} | {t_fa * 1e3:.2f} |", flush=True)
     if 1_000_000 in result:
         print(f"\none warm LCER-RM refit at n = 1M, d = 14, k = 1000: {result[1_000_000]:.2f} s")
 

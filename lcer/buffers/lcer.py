@@ -165,7 +165,8 @@ class RandomMemberClusters:
         labels[unlabeled] = 0
         first = self.draw_members(labels, slots, buf.rng)
         second = self.draw_members(labels, slots, buf.rng)
-        first[unlabeled], second[unlabeled] = slots[unlabeled], slots[unlabeled]
+        if unlabeled.any():  # not labeled yet: the transition itself
+            first[unlabeled], second[unlabeled] = slots[unlabeled], slots[unlabeled]
         # Eq. 4.6: x = lam * x_cm2 + (1 - lam) * x_cm1
         return mixup(buf.gather(first), buf.gather(second), buf.draw_lambda(len(slots)))
 
