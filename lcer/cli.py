@@ -1,0 +1,135 @@
+"""``lcer train`` and ``lcer enjoy``: the command line over :mod:`lcer.train`, :mod:`lcer.enjoy`.
+
+Every bad input ends in one line ``lcer <command>: error: ...`` and exit code 2; an
+interrupted run (Ctrl-C, SIGTERM) says how to resume it and exits with 130.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import NoReturn
+
+from lcer.config import add_config_arguments, overrides_from_args
+
+EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but an error is a single line (the usage block is for ``--help``)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _train_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser(
+        "train",
+        help="train one agent on one env (thesis presets)",
+        description="Train SAC with an lcer buffer (or a SAC baseline) with the thesis' "
+        "hyperparameters. Flags override the preset and --config.",
+    )
+    parser.add_argument("--env", help="gymnasium id, e.g. Hopper-v5")
+    parser.add_argument("--agent", help="sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer")
+    parser.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run")
+    parser.add_argument("--out", default="runs", help="parent folder of the run (default: runs)")
+    parser.add_argument("--name", help="run folder name (default: ENV_AGENT_sSEED)")
+    parser.add_argument("--config", metavar="FILE.toml", help="flat TOML of settings")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_config_arguments(parser, skip=("env", "agent"))
+
+
+def _enjoy_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("enjoy", help="play a trained policy, optionally record a video")
+    parser.add_argument("run_dir", metavar="RUN_DIR")
+    parser.add_argument("--episodes", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0, help="reset seed of the first episode")
+    parser.add_argument("--video", metavar="OUT.mp4|OUT.gif", help="record headless (EGL)")
+    parser.add_argument("--stochastic", action="store_true", help="sample actions")
+
+
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(prog="lcer", description="Local Cluster Experience Replay")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    _train_parser(sub)
+    _enjoy_parser(sub)
+    return parser
+
+
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Set-up errors (flags, config file, env id, run dir) are usage errors; the run is not."""
+    from lcer.train import open_run, prepare_run, run_training
+
+    overrides = overrides_from_args(args, skip=("env", "agent"))
+    try:
+        if args.resume:
+            if args.env or args.agent or args.config or overrides:
+                parser.error("--resume continues a run with its stored config; give no settings")
+            config, run = open_run(args.resume)
+        else:
+            if not args.env or not args.agent:
+                parser.error("--env and --agent are required (or --resume RUN_DIR)")
+            config, run = prepare_run(
+                args.env,
+                args.agent,
+                out=args.out,
+                name=args.name,
+                config_file=args.config,
+                **overrides,
+            )
+    except ValueError as exc:
+        parser.error(str(exc))
+    try:
+        result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
+    except KeyboardInterrupt:
+        print(
+            f"\nlcer train: interrupted; continue with `lcer train --resume {run.path}`",
+            file=sys.stderr,
+        )
+        return EXIT_INTERRUPTED
+    if result.already_finished:
+        print(f"{result.run_dir}: the run already finished; nothing to do")
+        return 0
+    if result.resumed_from is not None:
+        print(f"resumed from the checkpoint at step {result.resumed_from}")
+    last = result.rows[-1]
+    print(
+        f"{result.run_dir}: {int(last['timesteps'])} steps in {last['wall_time_s']:.1f} s; "
+        f"eval mean {last['eval_mean']:.1f} (IQR {last['eval_iqr']:.1f}), "
+        f"{int(last['gradient_steps'])} gradient steps"
+    )
+    return 0
+
+
+def _enjoy(args: argparse.Namespace) -> int:
+    from lcer.enjoy import enjoy
+
+    returns = enjoy(
+        args.run_dir,
+        episodes=args.episodes,
+        video=args.video,
+        seed=args.seed,
+        deterministic=not args.stochastic,
+    )
+    for i, value in enumerate(returns):
+        print(f"episode {i}: return {value:.1f}")
+    print(f"mean return {sum(returns) / len(returns):.1f} over {len(returns)} episodes")
+    if args.video:
+        print(f"video written to {args.video}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    sub = parser._subparsers._group_actions[0].choices[args.command]
+    if args.command == "train":
+        return _train(args, sub)
+    try:
+        return _enjoy(args)
+    except ValueError as exc:
+        sub.error(str(exc))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

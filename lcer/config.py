@@ -1,0 +1,220 @@
+"""One run's fully resolved configuration: preset < TOML file < flags, then validated.
+
+``RunConfig`` is the single source of the run's settings: the CLI flags are generated from
+its fields, the run directory stores it as ``config.json``, and ``--resume`` reads it back.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from lcer.envs import check_env_id
+from lcer.presets import AgentSpec, env_preset, parse_agent
+
+FRAMEWORKS = ("sbx", "sb3")
+
+
+def _opt(help_text: str, **extra: Any) -> Any:
+    """A field that presets fill in; ``None`` means "take the preset's value"."""
+    return field(default=None, metadata={"help": help_text, **extra})
+
+
+@dataclass
+class RunConfig:
+    """Everything that determines a run. Field names are the TOML keys and the CLI flags."""
+
+    env: str = field(metadata={"help": "gymnasium id, e.g. Hopper-v5 or AntTruncated-v5"})
+    agent: str = field(metadata={"help": "sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer"})
+    steps: int = _opt("env steps to train (preset: the thesis' last checkpoint)")
+    seed: int = field(default=0, metadata={"help": "seed of agent, buffer and envs"})
+    framework: str = field(default="sbx", metadata={"help": "sbx (JAX, default) or sb3 (torch)"})
+    net_arch: list[int] = _opt("hidden units of actor and critics, e.g. 256,256")
+    learning_rate: float = _opt("actor, critic and entropy-coefficient learning rate")
+    gamma: float = _opt("discount factor")
+    tau: float = _opt("Polyak coefficient of the target critics")
+    batch_size: int = _opt("training batch size")
+    buffer_size: int = _opt("replay capacity (capped at --steps: the same run, less memory)")
+    ent_coef_init: float = _opt("initial entropy coefficient (learned, SAC 'auto')")
+    target_entropy: float | str = _opt("entropy target, or 'auto' for -dim(A)")
+    learning_starts: int = _opt("warm-up steps with random actions before training")
+    gradient_steps: int = _opt("gradient steps per env step (or per episode, see train_every)")
+    train_every: str = _opt("'step' (UTD) or 'episode' (gradient steps per episode)")
+    n_clusters: int = _opt("LCER k-means clusters")
+    alpha: float = _opt("LCER-CC noise weight")
+    n_neighbors: int = _opt("NMER neighbours")
+    termination: str = _opt("env id whose known termination function relabels mixup, or 'never'")
+    eval_every: int = _opt("evaluate every this many env steps")
+    eval_episodes: int = _opt("deterministic evaluation episodes")
+    checkpoint_every: int = _opt("checkpoint model + buffer every this many steps")
+    device: str = field(default="auto", metadata={"help": "torch/jax device (sb3: cpu, cuda)"})
+    preset: str = field(default="", metadata={"help": "preset the defaults came from", "cli": 0})
+    family: str = field(default="", metadata={"help": "locomotion or robotics", "cli": 0})
+    thesis_checkpoints: list[int] = field(
+        default_factory=list, metadata={"help": "the thesis' table steps", "cli": 0}
+    )
+
+    @property
+    def agent_spec(self) -> AgentSpec:
+        return parse_agent(self.agent)
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_json_file(cls, path: Path) -> RunConfig:
+        data = json.loads(Path(path).read_text(encoding="utf-8"))
+        return cls(**_known_keys(data, f"config file {path}"))
+
+
+FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}
+CLI_FIELDS = [f for f in dataclasses.fields(RunConfig) if f.metadata.get("cli", 1)]
+
+
+def _known_keys(data: dict[str, Any], source: str) -> dict[str, Any]:
+    normalized = {key.replace("-", "_"): value for key, value in data.items()}
+    unknown = sorted(set(normalized) - set(FIELDS))
+    if unknown:
+        raise ValueError(f"{source}: unknown key(s) {', '.join(unknown)}")
+    return normalized
+
+
+def load_toml(path: str | Path) -> dict[str, Any]:
+    """A flat TOML table of ``RunConfig`` keys (``learning_rate = 1e-3``)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"config file {str(path)!r} does not exist")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"config file {str(path)!r} is not valid TOML: {exc}") from None
+    return _known_keys(data, f"config file {str(path)!r}")
+
+
+def resolve_config(
+    env: str, agent: str, overrides: dict[str, Any] | None = None, config_file: str | None = None
+) -> RunConfig:
+    """Merge preset, config file and explicit overrides into a validated ``RunConfig``."""
+    spec = parse_agent(agent)
+    check_env_id(env)
+    preset = env_preset(env)
+    values: dict[str, Any] = {
+        k: v for k, v in preset.items() if k in FIELDS and k not in ("env", "agent")
+    }
+    values["thesis_checkpoints"] = list(preset.get("checkpoints", []))
+    layered = dict(load_toml(config_file)) if config_file else {}
+    layered.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    for key in ("env", "agent"):
+        if key in layered and layered.pop(key) not in (None, locals()[key]):
+            raise ValueError(f"'{key}' is given twice with different values")
+    if spec.gradient_steps is not None:
+        for key in ("gradient_steps", "train_every"):
+            if key in layered:
+                raise ValueError(
+                    f"{key}: agent {agent!r} fixes its update schedule in its name; "
+                    "use lcer-rm / lcer-cc / nmer, or another sac-utd<N> / sac-nub<N>"
+                )
+        values["gradient_steps"], values["train_every"] = spec.gradient_steps, spec.train_every
+    values.update(layered)
+    values.setdefault("termination", env)
+    if values.get("checkpoint_every") is None:
+        values["checkpoint_every"] = values["eval_every"]
+    config = RunConfig(env=env, agent=spec.name, **values)
+    validate(config)
+    return config
+
+
+def validate(config: RunConfig) -> None:
+    """Raise ``ValueError`` naming the first bad setting."""
+    positive = (
+        "steps",
+        "batch_size",
+        "buffer_size",
+        "gradient_steps",
+        "n_clusters",
+        "n_neighbors",
+        "eval_every",
+        "eval_episodes",
+        "checkpoint_every",
+    )
+    for name in positive:
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    for name in ("learning_rate", "tau", "ent_coef_init"):
+        value = getattr(config, name)
+        if not isinstance(value, int | float) or value <= 0:
+            raise ValueError(f"{name} must be a positive number, got {value!r}")
+    if not 0 < config.gamma <= 1:
+        raise ValueError(f"gamma must lie in (0, 1], got {config.gamma!r}")
+    if config.alpha < 0:
+        raise ValueError(f"alpha must be non-negative, got {config.alpha!r}")
+    if config.learning_starts < 0:
+        raise ValueError(f"learning_starts must be >= 0, got {config.learning_starts!r}")
+    if config.learning_starts >= config.steps:
+        raise ValueError(
+            f"steps ({config.steps}) must exceed learning_starts ({config.learning_starts})"
+        )
+    if config.framework not in FRAMEWORKS:
+        raise ValueError(f"framework must be one of {FRAMEWORKS}, got {config.framework!r}")
+    if config.train_every not in ("step", "episode"):
+        raise ValueError(f"train_every must be 'step' or 'episode', got {config.train_every!r}")
+    if not (isinstance(config.target_entropy, int | float) or config.target_entropy == "auto"):
+        raise ValueError(
+            f"target_entropy must be a number or 'auto', got {config.target_entropy!r}"
+        )
+    if not config.net_arch or any(int(h) < 1 for h in config.net_arch):
+        raise ValueError(f"net_arch must list positive layer sizes, got {config.net_arch!r}")
+    if config.checkpoint_every % config.eval_every:
+        raise ValueError(
+            f"checkpoint_every ({config.checkpoint_every}) must be a multiple of eval_every "
+            f"({config.eval_every}) so that every checkpoint follows an evaluation row"
+        )
+
+
+# ----------------------------------------------------------------------------- CLI flags
+def _parse_net_arch(text: str) -> list[int]:
+    try:
+        sizes = [int(part) for part in text.replace(" ", "").split(",") if part]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, got {text!r}"
+        ) from None
+    return sizes
+
+
+def _parse_entropy(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
+
+
+_PARSERS = {"net_arch": _parse_net_arch, "target_entropy": _parse_entropy}
+_TYPES = {"int": int, "float": float, "str": str}
+
+
+def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
+    """One ``--flag`` per ``RunConfig`` field; all default to ``None`` (= preset decides)."""
+    for f in CLI_FIELDS:
+        if f.name in skip:
+            continue
+        kind = _PARSERS.get(f.name) or _TYPES[str(f.type).split(" ")[0]]
+        flag = "--" + f.name.replace("_", "-")
+        choices = {"framework": FRAMEWORKS, "train_every": ("step", "episode")}.get(f.name)
+        parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
+
+
+def overrides_from_args(args: argparse.Namespace, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    return {
+        f.name: getattr(args, f.name)
+        for f in CLI_FIELDS
+        if f.name not in skip and getattr(args, f.name, None) is not None
+    }

@@ -1,0 +1,61 @@
+"""Environment factory: thesis task ids, AntTruncated, and checks with clear errors."""
+
+from __future__ import annotations
+
+import difflib
+from typing import Any
+
+import gymnasium as gym
+from gymnasium import spaces
+
+ANT_TRUNCATED_ID = "AntTruncated-v5"
+
+
+def register_envs() -> None:
+    """Register ``AntTruncated-v5``: Ant-v5 without the 84 contact forces (27-dim obs).
+
+    The thesis' AntTruncated-v2 drops ``cfrc_ext`` from the observation; v5 has a constructor
+    flag for exactly that, so the task is Ant-v5 with ``include_cfrc_ext_in_observation=False``.
+    """
+    if ANT_TRUNCATED_ID in gym.registry:
+        return
+    ant = gym.spec("Ant-v5")
+    gym.register(
+        ANT_TRUNCATED_ID,
+        entry_point=ant.entry_point,
+        max_episode_steps=ant.max_episode_steps,
+        kwargs={**ant.kwargs, "include_cfrc_ext_in_observation": False},
+    )
+
+
+def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
+    """The registered spec of ``env_id``, or a ``ValueError`` that suggests close ids."""
+    register_envs()
+    try:
+        return gym.spec(env_id)
+    except gym.error.Error as exc:
+        close = difflib.get_close_matches(env_id, list(gym.registry), n=3)
+        hint = f"; did you mean {', '.join(close)}?" if close else ""
+        raise ValueError(f"unknown environment id {env_id!r} ({exc}){hint}") from None
+
+
+def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
+    """``gym.make`` with lcer's ids registered and the action space checked.
+
+    :raises ValueError: unknown id, or an action space SAC cannot act in (not a ``Box``).
+    """
+    check_env_id(env_id)
+    env = gym.make(env_id, render_mode=render_mode, **kwargs)
+    if not isinstance(env.action_space, spaces.Box):
+        env.close()
+        raise ValueError(
+            f"environment {env_id!r} has a {type(env.action_space).__name__} action space; "
+            "SAC and lcer need a continuous Box action space"
+        )
+    return env
+
+
+def is_goal_conditioned(env: gym.Env) -> bool:
+    """A Dict observation with observation / achieved_goal / desired_goal (gymnasium-robotics)."""
+    space = env.observation_space
+    return isinstance(space, spaces.Dict) and {"achieved_goal", "desired_goal"} <= set(space)

@@ -1,0 +1,339 @@
+"""One training run: env + SAC + buffer, periodic evaluation, run directory, resume.
+
+``train(...)`` starts a run, ``resume(run_dir)`` continues one from its last checkpoint; both
+return the run's ``progress.csv`` rows. The loop itself is SB3's ``learn``; a callback adds the
+evaluation, the checkpoints and the progress bar at exact step counts.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from lcer.config import RunConfig, resolve_config
+from lcer.envs import is_goal_conditioned, make_env
+from lcer.evaluation import episode_seeds, evaluate
+from lcer.rundir import RunDirectory
+from lcer.termination import never_terminates, termination_fn_for
+
+
+@dataclass
+class TrainResult:
+    run_dir: Path
+    rows: list[dict[str, float]]
+    resumed_from: int | None = None  # step of the checkpoint a resume started from
+    already_finished: bool = False
+
+
+def default_run_name(env: str, agent: str, seed: int) -> str:
+    return f"{env}_{agent.lower()}_s{seed}"
+
+
+def prepare_run(
+    env: str,
+    agent: str,
+    *,
+    out: str | Path = "runs",
+    name: str | None = None,
+    config_file: str | None = None,
+    **overrides: Any,
+) -> tuple[RunConfig, RunDirectory]:
+    """Resolve and check everything, then create the run directory (all errors: ValueError)."""
+    config = resolve_config(env, agent, overrides, config_file)
+    check_runnable(config)
+    path = Path(out) / (name or default_run_name(config.env, config.agent, config.seed))
+    return config, RunDirectory.create(path, config)
+
+
+def train(
+    env: str,
+    agent: str,
+    *,
+    steps: int | None = None,
+    seed: int = 0,
+    out: str | Path = "runs",
+    name: str | None = None,
+    config_file: str | None = None,
+    progress: bool = True,
+    **overrides: Any,
+) -> TrainResult:
+    """Train ``agent`` on ``env`` with the thesis' preset, overridden by ``config_file`` and
+    keyword arguments (any ``RunConfig`` field), into ``out/name``.
+
+    >>> train("InvertedPendulum-v5", "lcer-rm", steps=5000)  # doctest: +SKIP
+    """
+    config, run = prepare_run(
+        env,
+        agent,
+        out=out,
+        name=name,
+        config_file=config_file,
+        steps=steps,
+        seed=seed,
+        **overrides,
+    )
+    return run_training(config, run, progress=progress)
+
+
+def open_run(run_dir: str | Path) -> tuple[RunConfig, RunDirectory]:
+    run = RunDirectory.open(run_dir)
+    return run.config(), run
+
+
+def resume(run_dir: str | Path, *, progress: bool = True) -> TrainResult:
+    """Continue an interrupted run from its last checkpoint; a finished run is left as is."""
+    config, run = open_run(run_dir)
+    return run_training(config, run, progress=progress, resume=True)
+
+
+def check_runnable(config: RunConfig) -> None:
+    """Errors that need the env: goal-conditioned spaces, a missing termination function."""
+    env = make_env(config.env)
+    try:
+        if is_goal_conditioned(env):
+            raise ValueError(
+                f"environment {config.env!r} is goal-conditioned (Dict observation); the "
+                "agents here take flat Box observations, the goal-conditioned ones need HER"
+            )
+        if config.agent_spec.needs_termination:
+            _termination_fn(config, env.observation_space.shape[0])
+    finally:
+        env.close()
+
+
+def _termination_fn(config: RunConfig, obs_dim: int) -> Any:
+    if config.termination == "never":
+        return never_terminates
+    try:
+        termination_fn_for(config.termination, obs_dim=obs_dim)
+    except ValueError as exc:
+        raise ValueError(
+            f"agent {config.agent!r} relabels synthetic transitions with the task's termination "
+            f"function, and {config.env!r} has none known here ({exc}). For a task that never "
+            "terminates, pass termination='never' (--termination never)."
+        ) from None
+    return config.termination
+
+
+# --------------------------------------------------------------------------- model
+def _algorithm(framework: str) -> type:
+    if framework == "sbx":
+        from sbx import SAC
+    else:
+        from stable_baselines3 import SAC
+    return SAC
+
+
+def buffer_arguments(config: RunConfig, obs_dim: int) -> tuple[type | None, dict[str, Any]]:
+    """The agent's replay buffer class and keyword arguments."""
+    kind = config.agent_spec.buffer
+    if kind == "uniform":
+        return None, {}
+    termination = _termination_fn(config, obs_dim)
+    if kind == "nmer":
+        from lcer.buffers.nmer import NMERReplayBuffer
+
+        return NMERReplayBuffer, {"n_neighbors": config.n_neighbors, "termination_fn": termination}
+    from lcer.buffers.lcer import LCERReplayBuffer
+
+    kwargs: dict[str, Any] = {
+        "variant": kind[-2:],
+        "n_clusters": config.n_clusters,
+        "termination_fn": termination,
+    }
+    if kind == "lcer-cc":
+        kwargs["alpha"] = config.alpha
+    return LCERReplayBuffer, kwargs
+
+
+def build_model(config: RunConfig, env: Any) -> Any:
+    """SAC of the chosen framework with the resolved hyperparameters."""
+    buffer_class, buffer_kwargs = buffer_arguments(config, env.observation_space.shape[0])
+    train_freq = 1 if config.train_every == "step" else (1, "episode")
+    return _algorithm(config.framework)(
+        "MlpPolicy",
+        env,
+        learning_rate=config.learning_rate,
+        buffer_size=min(config.buffer_size, config.steps),
+        learning_starts=config.learning_starts,
+        batch_size=config.batch_size,
+        tau=config.tau,
+        gamma=config.gamma,
+        train_freq=train_freq,
+        gradient_steps=config.gradient_steps,
+        replay_buffer_class=buffer_class,
+        replay_buffer_kwargs=buffer_kwargs,
+        ent_coef=f"auto_{config.ent_coef_init}",
+        target_entropy=config.target_entropy,
+        policy_kwargs={"net_arch": list(config.net_arch)},
+        seed=config.seed,
+        device=config.device,
+    )
+
+
+# --------------------------------------------------------------------------- the run
+def run_training(
+    config: RunConfig, run: RunDirectory, *, progress: bool = True, resume: bool = False
+) -> TrainResult:
+    """Train (or, with ``resume``, continue) the run in ``run``; see :func:`train`."""
+    from stable_baselines3.common.logger import configure
+
+    if resume and run.finished_state() is not None:
+        return TrainResult(run.path, run.read_progress(), already_finished=True)
+
+    algorithm = _algorithm(config.framework)
+    env = make_env(config.env)
+    eval_envs = [make_env(config.env) for _ in range(config.eval_episodes)]
+    start_step, wall_offset, resumed_from = 0, 0.0, None
+    checkpoint = run.latest_checkpoint() if resume else None
+    if checkpoint is not None:
+        state = run.checkpoint_state(checkpoint)
+        start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
+        resumed_from = start_step
+        model = algorithm.load(checkpoint / "model.zip", env=env, device=config.device)
+        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        # fresh env episode after the restart; seeded by step so a resume is reproducible
+        model.set_random_seed(config.seed + start_step)
+        run.restore_progress(start_step, state.get("row"))
+    else:
+        if resume:  # interrupted before its first checkpoint: start over
+            run.restore_progress(0, None)
+        model = build_model(config, env)
+    model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
+    callback = RunCallback(config, run, eval_envs, wall_offset, progress)
+    try:
+        with _sigterm_as_interrupt():
+            model.learn(
+                total_timesteps=config.steps - start_step,
+                callback=callback,
+                reset_num_timesteps=checkpoint is None,
+                log_interval=10,
+            )
+        model.save(run.final_model_path)
+        run.mark_finished({"timesteps": config.steps, "wall_time_s": callback.wall_time()})
+    finally:
+        callback.close()
+        env.close()
+        for eval_env in eval_envs:
+            eval_env.close()
+    return TrainResult(run.path, run.read_progress(), resumed_from=resumed_from)
+
+
+class RunCallback(BaseCallback):
+    """Evaluates, checkpoints and reports at exact env-step counts."""
+
+    def __init__(
+        self,
+        config: RunConfig,
+        run: RunDirectory,
+        eval_envs: list[Any],
+        wall_offset: float,
+        progress: bool,
+    ) -> None:
+        super().__init__()
+        self.config, self.run, self.eval_envs = config, run, eval_envs
+        self.wall_offset = wall_offset
+        self.session_start = time.perf_counter()
+        self.show_progress = progress
+        self.bar: Any = None
+        self.last_eval = float("nan")
+        self._rate_mark: tuple[float, int, int] | None = None
+
+    def wall_time(self) -> float:
+        return self.wall_offset + time.perf_counter() - self.session_start
+
+    def _on_training_start(self) -> None:
+        from tqdm.auto import tqdm
+
+        self.bar = tqdm(
+            total=self.config.steps,
+            initial=self.num_timesteps,
+            unit="step",
+            disable=None if self.show_progress else True,  # None: only on a terminal
+            mininterval=0.5,
+            dynamic_ncols=True,
+            desc=f"{self.config.env} {self.config.agent}",
+        )
+        self._rate_mark = (time.perf_counter(), self.num_timesteps, self.model._n_updates)
+
+    def _on_step(self) -> bool:
+        step = self.num_timesteps
+        if step % self.config.eval_every == 0 or step == self.config.steps:
+            self._evaluate(step)
+        if self.bar is not None:
+            self.bar.update(step - self.bar.n)
+            self._refresh_rates()
+        return True
+
+    def _refresh_rates(self) -> None:
+        now = time.perf_counter()
+        mark_time, mark_steps, mark_updates = self._rate_mark
+        if now - mark_time < 1.0:
+            return
+        elapsed = now - mark_time
+        self.bar.set_postfix(
+            env_sps=f"{(self.num_timesteps - mark_steps) / elapsed:.1f}",
+            grad_sps=f"{(self.model._n_updates - mark_updates) / elapsed:.0f}",
+            last_eval=f"{self.last_eval:.1f}",
+            refresh=False,
+        )
+        self._rate_mark = (now, self.num_timesteps, self.model._n_updates)
+
+    def _evaluate(self, step: int) -> None:
+        def policy(obs: np.ndarray) -> np.ndarray:
+            return self.model.predict(obs, deterministic=True)[0]
+
+        seeds = episode_seeds(self.config.seed, step, len(self.eval_envs))
+        summary = evaluate(policy, self.eval_envs, seeds).summary()
+        buffer = self.model.replay_buffer
+        row = {
+            "timesteps": step,
+            "wall_time_s": round(self.wall_time(), 3),
+            "episodes": int(self.model._episode_num),
+            "gradient_steps": int(self.model._n_updates),
+            "cluster_updates": int(getattr(buffer, "n_cluster_updates", 0)),
+            "cluster_update_time_s": round(float(getattr(buffer, "cluster_update_time", 0.0)), 4),
+            **summary,
+        }
+        self.last_eval = summary["eval_mean"]
+        for key, value in summary.items():
+            if not np.isnan(value):
+                self.logger.record(f"eval/{key.removeprefix('eval_')}", value)
+        self.logger.record("time/cluster_update_time_s", row["cluster_update_time_s"])
+        self.logger.dump(step)
+        if step % self.config.checkpoint_every == 0 or step == self.config.steps:
+            # checkpoint first: a row on disk always has a checkpoint at or after it
+            state = {"wall_time_s": row["wall_time_s"], "row": row}
+            self.run.save_checkpoint(self.model, step, state)
+        self.run.append_progress(row)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops the run like Ctrl-C; the last checkpoint is where ``resume`` goes on."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
