@@ -75,4 +75,4 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
     if path.suffix.lower() == ".gif":
         imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
     else:
-        imageio.mimsave(path, frames, fps=fps, macro_block_size=1)
+        imageio.mimsave(path, frames, format="FFMPEG", fps=fps, macro_block_size=1)

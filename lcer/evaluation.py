@@ -48,8 +48,8 @@ def evaluate(policy: Policy, envs: list[gym.Env], seeds: list[int]) -> EvalResul
     """Play one episode per env in lockstep; ``policy`` maps a batch of observations to actions.
 
     Batching the policy over the still-running episodes costs one forward pass per step
-    instead of one per episode and step; the episodes themselves are those a sequential loop
-    with the same seeds would play.
+    instead of one per episode and step; the episodes are those a sequential loop with the same
+    seeds plays (bit for bit when the policy's batched output equals its row-wise one).
     """
     if len(envs) != len(seeds):
         raise ValueError(f"evaluate: {len(envs)} envs but {len(seeds)} seeds")

@@ -1,0 +1,127 @@
+"""Sample efficiency at the thesis' checkpoints, printed like Tables 5.3-5.6.
+
+Quick scale (default, fits a 2-core machine): InvertedPendulum-v5, 3 seeds, agents sac,
+sac-utd10, lcer-rm, lcer-cc, nmer, 10k steps, evaluated at 5k and 10k. Every run is an
+``lcer train`` run directory under ``--out``; rerunning the script resumes unfinished runs and
+reuses finished ones, so it can be interrupted at any time.
+
+    python benchmarks/sample_efficiency.py                       # quick scale
+    python benchmarks/sample_efficiency.py --env Hopper-v5 --agents sac,sac-utd20,lcer-rm \
+        --checkpoints 30000,60000,90000,120000                    # thesis scale, one env
+
+Statistics: per seed, the mean return of 10 deterministic evaluation episodes at the step;
+the table shows the mean over seeds (μ) and the interquartile range over seeds (IQR).
+No smoothing (the thesis smooths its figures with an exponential factor of 0.75).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine_line
+
+# Table 5.3 (InvertedPendulum-v2, 5k / 10k / 15k): the thesis' anchors for the quick scale
+THESIS_TABLE_5_3 = {
+    "lcer-cc": (901, 1000, 1000),
+    "lcer-rm": (903, 872, 999),
+    "nmer": (967, 999, 1000),
+    "sac": (92, 77, 948),
+    "sac-utd10": (964, 961, 998),
+}
+THESIS_STEPS_5_3 = (5000, 10000, 15000)
+
+
+def summarize(rows_by_seed: list[list[dict]], step: int) -> tuple[float, float, int]:
+    import numpy as np
+
+    values = [row["eval_mean"] for rows in rows_by_seed for row in rows if row["timesteps"] == step]
+    if not values:
+        return float("nan"), float("nan"), 0
+    q25, q75 = np.percentile(values, [25, 75])
+    return float(np.mean(values)), float(q75 - q25), len(values)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--agents", default="sac,sac-utd10,lcer-rm,lcer-cc,nmer")
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--checkpoints", default="5000,10000")
+    parser.add_argument("--workers", type=int, default=None, help="default: one per core")
+    parser.add_argument("--framework", default="sbx", choices=["sbx", "sb3"])
+    parser.add_argument("--out", default=str(RESULTS / "runs"))
+    args = parser.parse_args(argv)
+    from lcer.experiments.runner import Job, run_jobs
+
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    checkpoints = [int(c) for c in args.checkpoints.split(",")]
+    out = Path(args.out) / args.framework
+    overrides = {"steps": max(checkpoints), "framework": args.framework}
+    jobs = [Job(args.env, agent, seed, overrides) for agent in agents for seed in seeds]
+    # the slowest (highest UTD) jobs first, so the pool's cores finish together
+    jobs.sort(key=lambda job: job.agent == "sac")
+    start = time.perf_counter()
+
+    def report(job: Job, rows: list[dict]) -> None:
+        last = rows[-1]
+        print(
+            f"  done {job.name}: eval {last['eval_mean']:.1f} at {int(last['timesteps'])}, "
+            f"{last['wall_time_s']:.0f} s in the run, {time.perf_counter() - start:.0f} s so far",
+            flush=True,
+        )
+
+    print(machine_line())
+    print(f"{len(jobs)} runs of {args.env} to {max(checkpoints)} steps, into {out}", flush=True)
+    results = run_jobs(jobs, out, workers=args.workers, on_done=report)
+
+    lines = [
+        f"## Sample efficiency: {args.env} ({args.framework}, seeds {args.seeds})",
+        "",
+        "| agent | "
+        + " | ".join(f"{c / 1000:g}k μ | {c / 1000:g}k IQR" for c in checkpoints)
+        + " | thesis (v2) "
+        + " / ".join(f"{s / 1000:g}k" for s in checkpoints)
+        + " |",
+        "|---" * (1 + 2 * len(checkpoints) + 1) + "|",
+    ]
+    headline = {}
+    for agent in agents:
+        rows_by_seed = [rows for job, rows in zip(jobs, results, strict=True) if job.agent == agent]
+        cells, thesis = [], THESIS_TABLE_5_3.get(agent) if "InvertedPendulum" in args.env else None
+        for step in checkpoints:
+            mean, iqr, _ = summarize(rows_by_seed, step)
+            cells += [f"{mean:.0f}", f"{iqr:.0f}"]
+            headline[(agent, step)] = mean
+        anchor = "-"
+        if thesis is not None:
+            anchor = " / ".join(
+                str(thesis[THESIS_STEPS_5_3.index(s)]) if s in THESIS_STEPS_5_3 else "-"
+                for s in checkpoints
+            )
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {anchor} |")
+    lines += [
+        "",
+        "μ: mean over seeds of the 10-episode deterministic evaluation mean; IQR over seeds.",
+        "The thesis ran the v2 tasks (mujoco-py); v5 differs in details of the model and "
+        "reward, so the anchors show the expected shape, not exact targets.",
+    ]
+    table = "\n".join(lines)
+    print()
+    print(table)
+    RESULTS.mkdir(exist_ok=True)
+    name = f"sample_efficiency_{args.env}_{args.framework}.md"
+    (RESULTS / name).write_text(machine_line() + "\n\n" + table + "\n")
+    first = checkpoints[0]
+    summary = ", ".join(f"{a} {headline[(a, first)]:.0f}" for a in agents)
+    print(f"\nheadline: mean eval return at {first} steps: {summary}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

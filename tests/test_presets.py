@@ -1,0 +1,145 @@
+"""Agent names (Table 5.1), the thesis tables as presets (B.2, B.3), and config resolution."""
+
+import pytest
+
+from lcer.config import RunConfig, resolve_config
+from lcer.presets import env_preset, parse_agent, preset_env_ids
+
+
+@pytest.mark.parametrize(
+    "name,buffer,steps,every",
+    [
+        ("sac", "uniform", 1, "step"),
+        ("sac-utd20", "uniform", 20, "step"),
+        ("SAC-nub200", "uniform", 200, "episode"),
+        ("lcer-rm", "lcer-rm", None, None),
+        ("lcer-cc", "lcer-cc", None, None),
+        ("nmer", "nmer", None, None),
+    ],
+)
+def test_agent_names(name, buffer, steps, every):
+    spec = parse_agent(name)
+    assert (spec.buffer, spec.gradient_steps, spec.train_every) == (buffer, steps, every)
+    assert spec.needs_termination == (buffer != "uniform")
+
+
+@pytest.mark.parametrize("bad", ["per", "sac-utd", "sac-utd0", "lcer", "sac-utdx"])
+def test_unknown_agent_names_are_errors(bad):
+    with pytest.raises(ValueError, match="agent"):
+        parse_agent(bad)
+
+
+# (env, UTD, entropy target): Table B.2's per-environment columns
+TABLE_B2 = [
+    ("InvertedPendulum-v5", 10, -0.05),
+    ("Hopper-v5", 20, -1.0),
+    ("Walker2d-v5", 20, -3.0),
+    ("AntTruncated-v5", 20, -4.0),
+    ("HalfCheetah-v5", 40, -3.0),
+]
+
+
+@pytest.mark.parametrize("env,utd,entropy", TABLE_B2)
+def test_table_b2_columns(env, utd, entropy):
+    preset = env_preset(env)
+    assert preset["gradient_steps"] == utd
+    assert preset["target_entropy"] == entropy
+    assert preset["train_every"] == "step"
+    # the shared rows
+    assert preset["net_arch"] == [256, 256]
+    assert preset["learning_rate"] == 3e-4
+    assert preset["gamma"] == 0.99
+    assert preset["tau"] == 5e-3
+    assert preset["batch_size"] == 256
+    assert preset["buffer_size"] == 1_000_000
+    assert preset["ent_coef_init"] == 0.2
+    assert preset["n_clusters"] == 1000
+    assert preset["alpha"] == 0.01
+    assert preset["n_neighbors"] == 10
+    assert preset["eval_episodes"] == 10
+    assert all(c % preset["eval_every"] == 0 for c in preset["checkpoints"])
+    assert preset["steps"] == preset["checkpoints"][-1]
+
+
+def test_table_b3_columns():
+    fetch, block = env_preset("FetchReach-v4"), env_preset("HandManipulateBlock-v1")
+    assert (fetch["gradient_steps"], fetch["n_clusters"], fetch["train_every"]) == (
+        200,
+        50,
+        "episode",
+    )
+    assert (block["gradient_steps"], block["n_clusters"]) == (400, 100)
+    for preset in (fetch, block):
+        assert preset["net_arch"] == [256, 256, 256]
+        assert preset["learning_rate"] == 1e-3
+        assert preset["gamma"] == 0.98
+    assert set(preset_env_ids()) >= {row[0] for row in TABLE_B2}
+
+
+def test_unlisted_env_gets_the_generic_preset():
+    config = resolve_config("Swimmer-v5", "lcer-rm")
+    assert config.preset == "generic"
+    assert config.target_entropy == "auto"
+    assert config.gradient_steps == 20
+
+
+def test_resolution_order_preset_then_file_then_flags(tmp_path):
+    toml = tmp_path / "run.toml"
+    toml.write_text("learning-rate = 1e-3\nn_clusters = 50\nnet_arch = [64, 64]\n")
+    config = resolve_config(
+        "Hopper-v5", "lcer-rm", {"n_clusters": 70, "steps": 9000}, config_file=str(toml)
+    )
+    assert config.learning_rate == 1e-3  # file over preset
+    assert config.n_clusters == 70  # flag over file
+    assert config.net_arch == [64, 64]
+    assert config.gradient_steps == 20  # preset
+    assert config.termination == "Hopper-v5"
+    assert config.checkpoint_every == config.eval_every == 5000
+
+
+def test_sac_agents_fix_their_schedule():
+    config = resolve_config("Hopper-v5", "sac-nub200", {"steps": 9000})
+    assert (config.gradient_steps, config.train_every) == (200, "episode")
+    with pytest.raises(ValueError, match="gradient_steps: agent 'sac-utd10' fixes"):
+        resolve_config("Hopper-v5", "sac-utd10", {"gradient_steps": 3})
+
+
+@pytest.mark.parametrize(
+    "overrides,message",
+    [
+        ({"steps": 900}, r"steps \(900\) must exceed learning_starts \(5000\)"),
+        ({"batch_size": 0}, "batch_size must be a positive integer"),
+        ({"gamma": 1.5}, "gamma must lie in"),
+        ({"checkpoint_every": 7000}, "checkpoint_every .* multiple of eval_every"),
+        ({"framework": "tf"}, "framework must be one of"),
+        ({"target_entropy": "high"}, "target_entropy must be a number or 'auto'"),
+    ],
+)
+def test_bad_settings_name_the_setting(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        resolve_config("Hopper-v5", "lcer-rm", overrides)
+
+
+def test_bad_config_files(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_config("Hopper-v5", "sac", config_file=str(tmp_path / "missing.toml"))
+    bad = tmp_path / "bad.toml"
+    bad.write_text("learning_rat = 1\n")
+    with pytest.raises(ValueError, match=r"unknown key.*learning_rat"):
+        resolve_config("Hopper-v5", "sac", config_file=str(bad))
+    broken = tmp_path / "broken.toml"
+    broken.write_text("learning_rate = = 1\n")
+    with pytest.raises(ValueError, match="not valid TOML"):
+        resolve_config("Hopper-v5", "sac", config_file=str(broken))
+
+
+def test_unknown_env_id_is_an_error():
+    with pytest.raises(ValueError, match=r"unknown environment id 'Hoper-v5'.*Hopper-v5"):
+        resolve_config("Hoper-v5", "sac")
+
+
+def test_config_json_round_trip(tmp_path):
+    config = resolve_config("Walker2d-v5", "lcer-cc", {"seed": 3})
+    path = tmp_path / "config.json"
+    path.write_text(config.to_json())
+    assert RunConfig.from_json_file(path) == config

@@ -1,0 +1,259 @@
+"""``lcer train`` / ``lcer enjoy`` end to end: every agent, resume after a kill, seeding,
+bad input. Runs are tiny (a few hundred steps, small networks) to keep the suite fast."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from lcer.cli import main
+from lcer.rundir import RunDirectory
+
+TINY = [
+    "--steps",
+    "300",
+    "--learning-starts",
+    "100",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "2",
+    "--net-arch",
+    "32,32",
+    "--batch-size",
+    "32",
+    "--no-progress",
+]
+MIXUP = ["--gradient-steps", "2", "--n-clusters", "10", "--n-neighbors", "3"]
+EVAL_COLUMNS = ["eval_mean", "eval_std", "eval_median", "eval_iqr", "eval_length"]
+
+
+def _train(tmp_path, agent, *extra, env="InvertedPendulum-v5", name=None):
+    args = ["train", "--env", env, "--agent", agent, "--out", str(tmp_path), *TINY, *extra]
+    if name:
+        args += ["--name", name]
+    assert main(args) == 0
+    return RunDirectory(tmp_path / (name or f"{env}_{agent}_s0"))
+
+
+@pytest.mark.parametrize(
+    "agent,extra",
+    [
+        ("sac", []),
+        ("sac-utd2", []),
+        ("sac-nub20", []),
+        ("lcer-rm", MIXUP),
+        ("lcer-cc", MIXUP),
+        ("nmer", MIXUP),
+    ],
+)
+def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra):
+    run = _train(tmp_path, agent, *extra)
+    rows = run.read_progress()
+    assert [r["timesteps"] for r in rows] == [100, 200, 300]
+    assert rows[0]["gradient_steps"] == 0  # warm-up: random actions, no training
+    assert rows[-1]["gradient_steps"] > 0
+    config = run.config()
+    if agent == "sac-utd2":
+        assert rows[-1]["gradient_steps"] == 2 * (300 - 100 - 1)
+    if agent.startswith("lcer") or agent == "nmer":
+        assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
+        assert config.gradient_steps == 2
+    assert run.final_model_path.is_file() and run.finished_state()["finished"]
+    assert any(run.tensorboard_dir.glob("events.out.tfevents.*"))
+    assert len(run.checkpoints()) == 2
+    assert (run.latest_checkpoint() / "replay_buffer.pkl").is_file()
+
+
+def test_sb3_framework_and_ant_truncated(tmp_path):
+    run = _train(tmp_path, "lcer-rm", *MIXUP, "--framework", "sb3", env="AntTruncated-v5")
+    assert run.config().framework == "sb3"
+    assert [r["timesteps"] for r in run.read_progress()] == [100, 200, 300]
+
+
+def test_same_command_twice_gives_the_same_progress(tmp_path):
+    runs = [_train(tmp_path, "lcer-rm", *MIXUP, name=f"twice{i}") for i in range(2)]
+    first, second = (run.read_progress() for run in runs)
+    for row_a, row_b in zip(first, second, strict=True):
+        for column in [*EVAL_COLUMNS, "gradient_steps", "episodes", "cluster_updates"]:
+            assert row_a[column] == pytest.approx(row_b[column], rel=1e-6), column
+
+
+def _wait_for_rows(path, n, process, timeout=120):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        if path.exists() and len(path.read_text().splitlines()) > n:
+            return
+        assert process.poll() is None, process.communicate()
+        time.sleep(0.2)
+    raise AssertionError("the run did not write its rows in time")
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+def test_resume_after_a_killed_process(tmp_path, how):
+    args = [
+        sys.executable,
+        "-m",
+        "lcer",
+        "train",
+        "--env",
+        "InvertedPendulum-v5",
+        "--agent",
+        "lcer-rm",
+        "--out",
+        str(tmp_path),
+        *TINY,
+        *MIXUP,
+        "--steps",
+        "1200",
+        "--eval-every",
+        "200",
+    ]
+    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = RunDirectory(tmp_path / "InvertedPendulum-v5_lcer-rm_s0")
+    _wait_for_rows(run.progress_path, 2, process)
+    process.send_signal(how)
+    _, stderr = process.communicate(timeout=60)
+    if how == signal.SIGTERM:
+        assert process.returncode == 130
+        assert f"lcer train --resume {run.path}" in stderr
+    else:
+        assert process.returncode == -signal.SIGKILL
+    before = run.progress_path.read_text().splitlines()
+    assert 3 <= len(before) < 7  # header + at least two rows, unfinished
+    assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
+    rows = run.read_progress()
+    steps = [r["timesteps"] for r in rows]
+    assert steps == [200, 400, 600, 800, 1000, 1200]  # no step twice, none lost
+    assert run.progress_path.read_text().splitlines()[: len(before)] == before  # rows stay
+    assert np.all(np.diff([r["gradient_steps"] for r in rows]) > 0)
+    assert np.all(np.diff([r["wall_time_s"] for r in rows]) > 0)
+
+
+def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
+    run = _train(tmp_path, "sac")
+    before = run.progress_path.read_text()
+    assert main(["train", "--resume", str(run.path)]) == 0
+    assert "already finished; nothing to do" in capsys.readouterr().out
+    assert run.progress_path.read_text() == before
+
+
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--env", "Hoper-v5", "--agent", "sac"], "unknown environment id 'Hoper-v5'"),
+        (["--env", "Hopper-v5", "--agent", "ppo"], "unknown agent 'ppo'"),
+        (["--env", "Hopper-v5", "--agent", "sac", "--batch-size", "x"], "--batch-size"),
+        (["--env", "Hopper-v5", "--agent", "sac", "--steps", "10"], "must exceed"),
+        (["--env", "Pendulum-v1", "--agent", "lcer-rm"], "--termination never"),
+        (["--env", "CartPole-v1", "--agent", "sac"], "Discrete action space"),
+        (["--env", "Hopper-v5"], "--env and --agent are required"),
+        (["--resume", "/nonexistent/run"], "not a run directory"),
+        (["--env", "Hopper-v5", "--agent", "sac", "--config", "/no/file.toml"], "does not exist"),
+    ],
+)
+def test_bad_input_is_a_one_line_error_with_exit_code_2(args, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["train", *args])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("lcer train: error:")
+    assert message in err
+
+
+def test_an_existing_run_directory_is_not_overwritten(tmp_path, capsys):
+    run = _train(tmp_path, "sac")
+    with pytest.raises(SystemExit) as exit_info:
+        main(
+            [
+                "train",
+                "--env",
+                "InvertedPendulum-v5",
+                "--agent",
+                "sac",
+                "--out",
+                str(tmp_path),
+                *TINY,
+            ]
+        )
+    assert exit_info.value.code == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert run.finished_state()["finished"]
+
+
+def test_cli_entry_point_exit_code():
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "lcer",
+            "train",
+            "--env",
+            "Hopper-v5",
+            "--agent",
+            "sac",
+            "--gamma",
+            "2",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        "lcer train: error: gamma must lie in (0, 1], got 2.0"
+    ]
+
+
+def _can_render():
+    code = (
+        "from lcer.enjoy import headless_rendering; headless_rendering();"
+        "import gymnasium as gym; e = gym.make('InvertedPendulum-v5', render_mode='rgb_array');"
+        "e.reset(seed=0); assert e.render().shape[2] == 3; e.close()"
+    )
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
+
+
+def test_enjoy_prints_returns_and_records_video(tmp_path, capsys):
+    run = _train(tmp_path, "sac")
+    assert main(["enjoy", str(run.path), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert "episode 0: return" in out and "mean return" in out
+    with pytest.raises(SystemExit):
+        main(["enjoy", str(run.path), "--video", "out.avi"])
+    assert "must end in .mp4 or .gif" in capsys.readouterr().err
+    if not _can_render():
+        pytest.skip("no off-screen OpenGL (EGL) on this machine")
+    env = dict(os.environ)
+    for suffix in ("gif", "mp4"):
+        video = tmp_path / f"play.{suffix}"
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "lcer",
+                "enjoy",
+                str(run.path),
+                "--episodes",
+                "1",
+                "--video",
+                str(video),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env,
+        )
+        assert result.returncode == 0, result.stderr
+        import imageio.v3 as iio
+
+        frames = iio.imread(video, index=None)
+        # InvertedPendulum-v5 pays 1 per step but 0 on the terminating one (a short episode
+        # here): length = return + 1, frames = reset frame + one per step
+        episode_return = float(result.stdout.split("return ")[1].split()[0])
+        assert len(frames) == int(episode_return) + 2
+        assert frames[0].shape[2] == 3 and np.asarray(frames[0]).max() > 0
