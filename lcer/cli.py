@@ -1,4 +1,4 @@
-"""``lcer train`` and ``lcer enjoy``: the command line over :mod:`lcer.train`, :mod:`lcer.enjoy`.
+"""``lcer train`` and ``lcer enjoy``: the command line over :mod:`lcer.training`, :mod:`lcer.enjoy`.
 
 Every bad input ends in one line ``lcer <command>: error: ...`` and exit code 2; an
 interrupted run (Ctrl-C, SIGTERM) says how to resume it and exits with 130.
@@ -58,7 +58,7 @@ def build_parser() -> OneLineParser:
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Set-up errors (flags, config file, env id, run dir) are usage errors; the run is not."""
-    from lcer.train import open_run, prepare_run, run_training
+    from lcer.training import open_run, prepare_run, run_training
 
     overrides = overrides_from_args(args, skip=("env", "agent"))
     try:

@@ -39,9 +39,9 @@ def enjoy(
     if video is not None:
         headless_rendering()
     from lcer.envs import make_env
-    from lcer.train import _algorithm
+    from lcer.training import sac_class
 
-    model = _algorithm(config.framework).load(model_path, device=config.device)
+    model = sac_class(config.framework).load(model_path, device=config.device)
     env = make_env(config.env, render_mode="rgb_array" if video is not None else None)
     frames: list[np.ndarray] = []
     returns = []

@@ -93,7 +93,7 @@ def _wait_for_rows(path, n, process, timeout=120):
     raise AssertionError("the run did not write its rows in time")
 
 
-@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM])
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
 def test_resume_after_a_killed_process(tmp_path, how):
     args = [
         sys.executable,
@@ -118,7 +118,7 @@ def test_resume_after_a_killed_process(tmp_path, how):
     _wait_for_rows(run.progress_path, 2, process)
     process.send_signal(how)
     _, stderr = process.communicate(timeout=60)
-    if how == signal.SIGTERM:
+    if how in (signal.SIGTERM, signal.SIGINT):
         assert process.returncode == 130
         assert f"lcer train --resume {run.path}" in stderr
     else:

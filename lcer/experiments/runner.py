@@ -28,7 +28,7 @@ class Job:
 
     @property
     def name(self) -> str:
-        from lcer.train import default_run_name
+        from lcer.training import default_run_name
 
         return default_run_name(self.env, self.agent, self.seed)
 
@@ -36,7 +36,7 @@ class Job:
 def run_job(job: Job, out: str | Path) -> list[dict[str, float]]:
     """Train, resume or reuse the job's run directory under ``out``; its progress rows."""
     from lcer.rundir import RunDirectory
-    from lcer.train import resume, train
+    from lcer.training import resume, train
 
     path = Path(out) / job.name
     if RunDirectory(path).config_path.exists():

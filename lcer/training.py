@@ -125,7 +125,8 @@ def _termination_fn(config: RunConfig, obs_dim: int) -> Any:
 
 
 # --------------------------------------------------------------------------- model
-def _algorithm(framework: str) -> type:
+def sac_class(framework: str) -> type:
+    """SBX's SAC (JAX) or SB3's (PyTorch)."""
     if framework == "sbx":
         from sbx import SAC
     else:
@@ -159,7 +160,7 @@ def build_model(config: RunConfig, env: Any) -> Any:
     """SAC of the chosen framework with the resolved hyperparameters."""
     buffer_class, buffer_kwargs = buffer_arguments(config, env.observation_space.shape[0])
     train_freq = 1 if config.train_every == "step" else (1, "episode")
-    return _algorithm(config.framework)(
+    return sac_class(config.framework)(
         "MlpPolicy",
         env,
         learning_rate=config.learning_rate,
@@ -190,7 +191,7 @@ def run_training(
     if resume and run.finished_state() is not None:
         return TrainResult(run.path, run.read_progress(), already_finished=True)
 
-    algorithm = _algorithm(config.framework)
+    algorithm = sac_class(config.framework)
     env = make_env(config.env)
     eval_envs = [make_env(config.env) for _ in range(config.eval_episodes)]
     start_step, wall_offset, resumed_from = 0, 0.0, None

@@ -1,0 +1,92 @@
+"""Harness overhead: ``lcer train`` against a bare SBX ``SAC.learn`` doing the same work.
+
+Hopper-v5 with ``sac-utd20`` (Table B.2's UTD), the preset's 5000 warm-up steps, then
+``--after`` steps of training (default 2000, i.e. 40 000 gradient steps). ``lcer train`` adds
+its evaluations (preset: every 5000 steps and at the end, 10 episodes), checkpoints of model
+and replay buffer, TensorBoard logging and ``progress.csv``. Both runs are timed in this
+process, one after the other, with the same seed and hyperparameters.
+
+    python benchmarks/harness_overhead.py [--after 2000] [--repeats 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _common import RESULTS, machine_line
+
+ENV, AGENT = "Hopper-v5", "sac-utd20"
+
+
+def bare_run(steps: int, seed: int) -> float:
+    """SBX SAC with the resolved lcer config, no callback, no evaluation, no files."""
+    from lcer.config import resolve_config
+    from lcer.envs import make_env
+    from lcer.training import build_model
+
+    config = resolve_config(ENV, AGENT, {"steps": steps, "seed": seed})
+    start = time.perf_counter()
+    model = build_model(config, make_env(ENV))
+    model.learn(steps)
+    return time.perf_counter() - start
+
+
+def harness_run(steps: int, seed: int, out: Path) -> tuple[float, dict]:
+    from lcer.training import train
+
+    start = time.perf_counter()
+    result = train(ENV, AGENT, steps=steps, seed=seed, out=out, progress=False)
+    return time.perf_counter() - start, result.rows[-1]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--after", type=int, default=2000, help="steps after learning starts")
+    parser.add_argument("--repeats", type=int, default=1)
+    args = parser.parse_args(argv)
+    from lcer.presets import env_preset
+
+    steps = env_preset(ENV)["learning_starts"] + args.after
+    print(machine_line())
+    print(f"{ENV} {AGENT}: {steps} steps ({args.after} after learning starts)", flush=True)
+    bare_times, harness_times = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for repeat in range(args.repeats):
+            bare_times.append(bare_run(steps, seed=repeat))
+            print(f"  bare SAC.learn: {bare_times[-1]:.1f} s", flush=True)
+            seconds, last = harness_run(steps, repeat, Path(tmp) / f"r{repeat}")
+            harness_times.append(seconds)
+            print(
+                f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
+                f"steps, eval {last['eval_mean']:.0f})",
+                flush=True,
+            )
+    bare, harness = min(bare_times), min(harness_times)
+    ratio = harness / bare
+    table = "\n".join(
+        [
+            f"## Harness overhead: {ENV} {AGENT}, {steps} steps ({args.after} after warm-up)",
+            "",
+            f"| run | wall time (s, best of {args.repeats}) |",
+            "|---|---|",
+            f"| bare SBX `SAC.learn` | {bare:.1f} |",
+            f"| `lcer train` (eval, checkpoints, logs) | {harness:.1f} |",
+            f"| ratio | {ratio:.3f} |",
+        ]
+    )
+    print()
+    print(table)
+    RESULTS.mkdir(exist_ok=True)
+    (RESULTS / "harness_overhead.md").write_text(machine_line() + "\n\n" + table + "\n")
+    print(f"\nheadline: lcer train / bare SAC.learn = {ratio:.3f} (target <= 1.10)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
