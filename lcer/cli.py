@@ -77,8 +77,10 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
                 config_file=args.config,
                 **overrides,
             )
+        run.acquire()
     except ValueError as exc:
         parser.error(str(exc))
+    print(f"run directory: {run.path}", flush=True)
     try:
         result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
     except KeyboardInterrupt:

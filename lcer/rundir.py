@@ -17,6 +17,7 @@ checkpoint also carries the row), so every row in ``progress.csv`` survives a re
 from __future__ import annotations
 
 import csv
+import fcntl
 import json
 import math
 import os
@@ -56,6 +57,7 @@ class RunDirectory:
         self.checkpoints_dir = self.path / "checkpoints"
         self.final_model_path = self.path / "model.zip"
         self.state_path = self.path / "state.json"
+        self._lock_handle: Any = None
 
     # ------------------------------------------------------------------ create / open
     @classmethod
@@ -76,6 +78,26 @@ class RunDirectory:
         if not run.config_path.is_file():
             raise ValueError(f"{str(run.path)!r} is not a run directory (no config.json)")
         return run
+
+    def acquire(self) -> None:
+        """Hold the run's lock until this process ends (a killed process frees it), so two
+        processes never write one run. Idempotent for the holder."""
+        if self._lock_handle is not None:
+            return
+        handle = (self.path / ".lock").open("w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            raise ValueError(
+                f"run directory {str(self.path)!r} is in use by another lcer process"
+            ) from None
+        self._lock_handle = handle
+
+    def release(self) -> None:
+        if self._lock_handle is not None:
+            self._lock_handle.close()
+            self._lock_handle = None
 
     def config(self) -> RunConfig:
         return RunConfig.from_json_file(self.config_path)

@@ -186,10 +186,17 @@ def run_training(
     config: RunConfig, run: RunDirectory, *, progress: bool = True, resume: bool = False
 ) -> TrainResult:
     """Train (or, with ``resume``, continue) the run in ``run``; see :func:`train`."""
-    from stable_baselines3.common.logger import configure
+    run.acquire()
+    try:
+        if resume and run.finished_state() is not None:
+            return TrainResult(run.path, run.read_progress(), already_finished=True)
+        return _train_in(config, run, progress=progress, resume=resume)
+    finally:
+        run.release()
 
-    if resume and run.finished_state() is not None:
-        return TrainResult(run.path, run.read_progress(), already_finished=True)
+
+def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: bool) -> TrainResult:
+    from stable_baselines3.common.logger import configure
 
     algorithm = sac_class(config.framework)
     env = make_env(config.env)

@@ -75,3 +75,13 @@ def test_checkpoints_are_complete_or_invisible(run):
     assert run.model_path() == run.latest_checkpoint() / "model.zip"
     run.mark_finished({"timesteps": 3000})
     assert json.loads(run.state_path.read_text())["finished"] is True
+
+
+def test_a_run_is_locked_by_its_process(run):
+    run.acquire()
+    other = RunDirectory.open(run.path)
+    with pytest.raises(ValueError, match="in use by another lcer process"):
+        other.acquire()
+    run.release()
+    other.acquire()
+    other.release()

@@ -64,7 +64,7 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2
     assert run.final_model_path.is_file() and run.finished_state()["finished"]
-    assert any(run.tensorboard_dir.glob("events.out.tfevents.*"))
+    assert _tensorboard_tags(run.tensorboard_dir) >= {"eval/mean", "eval/iqr"}
     assert len(run.checkpoints()) == 2
     assert (run.latest_checkpoint() / "replay_buffer.pkl").is_file()
 
@@ -81,6 +81,17 @@ def test_same_command_twice_gives_the_same_progress(tmp_path):
     for row_a, row_b in zip(first, second, strict=True):
         for column in [*EVAL_COLUMNS, "gradient_steps", "episodes", "cluster_updates"]:
             assert row_a[column] == pytest.approx(row_b[column], rel=1e-6), column
+
+
+def _tensorboard_tags(folder):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    tags = set()
+    for events in folder.glob("events.out.tfevents.*"):
+        accumulator = EventAccumulator(str(events))
+        accumulator.Reload()
+        tags |= set(accumulator.Tags()["scalars"])
+    return tags
 
 
 def _wait_for_rows(path, n, process, timeout=120):
