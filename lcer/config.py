@@ -30,7 +30,7 @@ class RunConfig:
     """Everything that determines a run. Field names are the TOML keys and the CLI flags."""
 
     env: str = field(metadata={"help": "gymnasium id, e.g. Hopper-v5 or AntTruncated-v5"})
-    agent: str = field(metadata={"help": "sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer"})
+    agent: str = field(metadata={"help": "sac, sac-utd<N>, sac-nub<N>, lcer-rm, ..., her-*"})
     steps: int = _opt("env steps to train (preset: the thesis' last checkpoint)")
     seed: int = field(default=0, metadata={"help": "seed of agent, buffer and envs"})
     framework: str = field(default="sbx", metadata={"help": "sbx (JAX, default) or sb3 (torch)"})
@@ -48,6 +48,8 @@ class RunConfig:
     n_clusters: int = _opt("LCER k-means clusters")
     alpha: float = _opt("LCER-CC noise weight")
     n_neighbors: int = _opt("NMER neighbours")
+    n_sampled_goal: int = _opt("HER: relabeled goals per transition (strategy 'future')")
+    her_gradient_steps: int = _opt("her-sac: gradient steps per episode (Table B.3's HER row)")
     termination: str = _opt("env id whose known termination function relabels mixup, or 'never'")
     eval_every: int = _opt("evaluate every this many env steps")
     eval_episodes: int = _opt("deterministic evaluation episodes")
@@ -120,6 +122,8 @@ def resolve_config(
                     "use lcer-rm / lcer-cc / nmer, or another sac-utd<N> / sac-nub<N>"
                 )
         values["gradient_steps"], values["train_every"] = spec.gradient_steps, spec.train_every
+    elif spec.name == "her-sac":
+        values["gradient_steps"], values["train_every"] = values["her_gradient_steps"], "episode"
     values.update(layered)
     values.setdefault("termination", env)
     if values.get("checkpoint_every") is None:
@@ -141,11 +145,14 @@ def validate(config: RunConfig) -> None:
         "eval_every",
         "eval_episodes",
         "checkpoint_every",
+        "her_gradient_steps",
     )
     for name in positive:
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if not isinstance(config.n_sampled_goal, int) or config.n_sampled_goal < 0:
+        raise ValueError(f"n_sampled_goal must be an integer >= 0, got {config.n_sampled_goal!r}")
     for name in ("learning_rate", "tau", "ent_coef_init"):
         value = getattr(config, name)
         if not isinstance(value, int | float) or value <= 0:

@@ -38,11 +38,10 @@ def enjoy(
     model_path = run.model_path()
     if video is not None:
         headless_rendering()
-    from lcer.envs import make_env
-    from lcer.training import sac_class
+    from lcer.training import sac_class, task_env
 
     model = sac_class(config.framework).load(model_path, device=config.device)
-    env = make_env(config.env, render_mode="rgb_array" if video is not None else None)
+    env = task_env(config, render_mode="rgb_array" if video is not None else None)
     frames: list[np.ndarray] = []
     returns = []
     try:

@@ -28,9 +28,30 @@ def register_envs() -> None:
     )
 
 
+def register_robotics_envs() -> bool:
+    """Register gymnasium-robotics' tasks (Fetch, Hand, ...); False when it is not installed.
+
+    Imported only when an id is not found otherwise, so locomotion runs never load it.
+    """
+    try:
+        import gymnasium_robotics
+    except ImportError:
+        return False
+    gym.register_envs(gymnasium_robotics)
+    return True
+
+
 def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
     """The registered spec of ``env_id``, or a ``ValueError`` that suggests close ids."""
     register_envs()
+    try:
+        return gym.spec(env_id)
+    except gym.error.Error:
+        if register_robotics_envs():
+            try:
+                return gym.spec(env_id)
+            except gym.error.Error:
+                pass
     try:
         return gym.spec(env_id)
     except gym.error.Error as exc:
@@ -39,13 +60,19 @@ def check_env_id(env_id: str) -> gym.envs.registration.EnvSpec:
         raise ValueError(f"unknown environment id {env_id!r} ({exc}){hint}") from None
 
 
-def make_env(env_id: str, render_mode: str | None = None, **kwargs: Any) -> gym.Env:
+def make_env(
+    env_id: str, render_mode: str | None = None, flatten_goals: bool = False, **kwargs: Any
+) -> gym.Env:
     """``gym.make`` with lcer's ids registered and the action space checked.
 
+    :param flatten_goals: a goal-conditioned task's Dict observation is concatenated into one
+        Box (plain SAC on a robotics task, as the thesis' "SAC" baseline).
     :raises ValueError: unknown id, or an action space SAC cannot act in (not a ``Box``).
     """
     check_env_id(env_id)
     env = gym.make(env_id, render_mode=render_mode, **kwargs)
+    if flatten_goals and is_goal_conditioned(env):
+        env = gym.wrappers.FlattenObservation(env)
     if not isinstance(env.action_space, spaces.Box):
         env.close()
         raise ValueError(

@@ -13,11 +13,16 @@ from functools import cache
 from importlib import resources
 from typing import Any, Literal
 
-BufferKind = Literal["uniform", "lcer-rm", "lcer-cc", "nmer"]
+BufferKind = Literal[
+    "uniform", "lcer-rm", "lcer-cc", "nmer", "her", "her-lcer-rm", "her-lcer-cc", "her-nmer"
+]
 TrainEvery = Literal["step", "episode"]
 
 MIXUP_AGENTS: tuple[str, ...] = ("lcer-rm", "lcer-cc", "nmer")
-AGENT_PATTERNS = "sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer"
+AGENT_PATTERNS = (
+    "sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer, "
+    "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer"
+)
 
 
 @dataclass(frozen=True)
@@ -26,6 +31,7 @@ class AgentSpec:
 
     ``gradient_steps`` / ``train_every`` are ``None`` when the environment preset decides
     (the mixup agents use the UTD of Table B.2 or the per-episode steps of Table B.3).
+    ``her`` agents take goal-conditioned (Dict) observations; the others a flat Box.
     """
 
     name: str
@@ -34,23 +40,35 @@ class AgentSpec:
     train_every: TrainEvery | None
 
     @property
+    def her(self) -> bool:
+        return self.buffer.startswith("her")
+
+    @property
+    def mixup(self) -> bool:
+        return self.buffer not in ("uniform", "her")
+
+    @property
     def needs_termination(self) -> bool:
-        """Mixup builds transitions the env never produced; their terminal flag is recomputed."""
-        return self.buffer != "uniform"
+        """Mixup on flat tasks builds transitions the env never produced; their terminal flag
+        is recomputed with the task's termination function (goal tasks only truncate)."""
+        return self.mixup and not self.her
 
 
 def parse_agent(name: str) -> AgentSpec:
     """``"sac-utd20"`` -> SAC with 20 gradient steps per env step, and so on (Table 5.1)."""
     key = name.strip().lower()
-    if key == "sac":
-        return AgentSpec(key, "uniform", 1, "step")
-    match = re.fullmatch(r"sac-(utd|nub)(\d+)", key)
-    if match:
-        steps = int(match.group(2))
+    if key in ("sac", "her-sac"):
+        if key == "sac":
+            return AgentSpec(key, "uniform", 1, "step")
+        return AgentSpec(key, "her", None, "episode")  # Table B.3's HER row decides
+    match = re.fullmatch(r"(her-)?sac-(utd|nub)(\d+)", key)
+    if match and not (match.group(1) and match.group(2) == "utd"):
+        steps = int(match.group(3))
         if steps < 1:
             raise ValueError(f"agent {name!r}: the number of gradient steps must be at least 1")
-        return AgentSpec(key, "uniform", steps, "step" if match.group(1) == "utd" else "episode")
-    if key in MIXUP_AGENTS:
+        every = "step" if match.group(2) == "utd" else "episode"
+        return AgentSpec(key, "her" if match.group(1) else "uniform", steps, every)
+    if key in MIXUP_AGENTS or key.removeprefix("her-") in MIXUP_AGENTS:
         return AgentSpec(key, key, None, None)  # type: ignore[arg-type]
     raise ValueError(f"unknown agent {name!r}; choose one of: {AGENT_PATTERNS}")
 

@@ -95,16 +95,30 @@ def resume(run_dir: str | Path, *, progress: bool = True) -> TrainResult:
     return run_training(config, run, progress=progress, resume=True)
 
 
+def task_env(config: RunConfig, render_mode: str | None = None) -> Any:
+    """The run's env: goal-conditioned tasks keep their Dict observation for the HER agents
+    and are flattened into one Box for the others (the thesis' plain "SAC" baseline)."""
+    return make_env(config.env, render_mode=render_mode, flatten_goals=not config.agent_spec.her)
+
+
 def check_runnable(config: RunConfig) -> None:
-    """Errors that need the env: goal-conditioned spaces, a missing termination function."""
+    """Errors that need the env: agent and observation kind, a missing termination function."""
+    spec = config.agent_spec
     env = make_env(config.env)
     try:
-        if is_goal_conditioned(env):
+        goal_task = is_goal_conditioned(env)
+        if spec.her and not goal_task:
             raise ValueError(
-                f"environment {config.env!r} is goal-conditioned (Dict observation); the "
-                "agents here take flat Box observations, the goal-conditioned ones need HER"
+                f"agent {config.agent!r} relabels goals, and {config.env!r} is not "
+                "goal-conditioned (no Dict observation with achieved/desired goal); use "
+                f"{config.agent.removeprefix('her-')!r}"
             )
-        if config.agent_spec.needs_termination:
+        if goal_task and spec.mixup and not spec.her:
+            raise ValueError(
+                f"environment {config.env!r} is goal-conditioned; use 'her-{config.agent}' "
+                "(mixup with HER relabeling and the task's compute_reward)"
+            )
+        if spec.needs_termination:
             _termination_fn(config, env.observation_space.shape[0])
     finally:
         env.close()
@@ -134,37 +148,55 @@ def sac_class(framework: str) -> type:
     return SAC
 
 
-def buffer_arguments(config: RunConfig, obs_dim: int) -> tuple[type | None, dict[str, Any]]:
+def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str, Any]]:
     """The agent's replay buffer class and keyword arguments."""
     kind = config.agent_spec.buffer
     if kind == "uniform":
         return None, {}
-    termination = _termination_fn(config, obs_dim)
-    if kind == "nmer":
-        from lcer.buffers.nmer import NMERReplayBuffer
+    if kind == "her":
+        from stable_baselines3 import HerReplayBuffer
 
-        return NMERReplayBuffer, {"n_neighbors": config.n_neighbors, "termination_fn": termination}
-    from lcer.buffers.lcer import LCERReplayBuffer
+        return HerReplayBuffer, {
+            "n_sampled_goal": config.n_sampled_goal,
+            "goal_selection_strategy": "future",
+        }
+    base = kind.removeprefix("her-")
+    kwargs: dict[str, Any] = {}
+    if kind.startswith("her-"):
+        from lcer.buffers.her import HerLCERReplayBuffer as LCERBuffer
+        from lcer.buffers.her import HerNMERReplayBuffer as NMERBuffer
 
-    kwargs: dict[str, Any] = {
-        "variant": kind[-2:],
-        "n_clusters": config.n_clusters,
-        "termination_fn": termination,
-    }
-    if kind == "lcer-cc":
+        kwargs["n_sampled_goal"] = config.n_sampled_goal
+    else:
+        from lcer.buffers.lcer import LCERReplayBuffer as LCERBuffer
+        from lcer.buffers.nmer import NMERReplayBuffer as NMERBuffer
+
+        kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
+    if base == "nmer":
+        return NMERBuffer, {**kwargs, "n_neighbors": config.n_neighbors}
+    kwargs.update(variant=base[-2:], n_clusters=config.n_clusters)
+    if base == "lcer-cc":
         kwargs["alpha"] = config.alpha
-    return LCERReplayBuffer, kwargs
+    return LCERBuffer, kwargs
+
+
+def buffer_capacity(config: RunConfig) -> int:
+    """Replay capacity: the preset's, capped at what the run can store (HER mixup buffers
+    store every transition with its ``n_sampled_goal`` relabeled copies)."""
+    spec = config.agent_spec
+    per_step = 1 + config.n_sampled_goal if spec.her and spec.mixup else 1
+    return min(config.buffer_size, config.steps * per_step)
 
 
 def build_model(config: RunConfig, env: Any) -> Any:
     """SAC of the chosen framework with the resolved hyperparameters."""
-    buffer_class, buffer_kwargs = buffer_arguments(config, env.observation_space.shape[0])
+    buffer_class, buffer_kwargs = buffer_arguments(config, env)
     train_freq = 1 if config.train_every == "step" else (1, "episode")
     return sac_class(config.framework)(
-        "MlpPolicy",
+        "MultiInputPolicy" if config.agent_spec.her else "MlpPolicy",
         env,
         learning_rate=config.learning_rate,
-        buffer_size=min(config.buffer_size, config.steps),
+        buffer_size=buffer_capacity(config),
         learning_starts=config.learning_starts,
         batch_size=config.batch_size,
         tau=config.tau,
@@ -199,8 +231,8 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     from stable_baselines3.common.logger import configure
 
     algorithm = sac_class(config.framework)
-    env = make_env(config.env)
-    eval_envs = [make_env(config.env) for _ in range(config.eval_episodes)]
+    env = task_env(config)
+    eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
     start_step, wall_offset, resumed_from = 0, 0.0, None
     checkpoint = run.latest_checkpoint() if resume else None
     if checkpoint is not None:
@@ -209,6 +241,8 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         resumed_from = start_step
         model = algorithm.load(checkpoint / "model.zip", env=env, device=config.device)
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+        if hasattr(model.replay_buffer, "flush_episodes"):  # HER mixup: close the episode
+            model.replay_buffer.flush_episodes()
         # fresh env episode after the restart; seeded by step so a resume is reproducible
         model.set_random_seed(config.seed + start_step)
         run.restore_progress(start_step, state.get("row"))

@@ -25,24 +25,29 @@ from lcer.clustering import RunningZScore
 from lcer.termination import TerminationFn, termination_fn_for
 
 
-def _discover_env_id(max_depth: int = 10) -> str | None:
-    """The env id of the SB3/SBX agent that is constructing this buffer, if any.
+def discover_agent_env_spec(max_depth: int = 12) -> Any:
+    """The ``EnvSpec`` of the SB3/SBX agent that is constructing this buffer, if any.
 
     SB3 and SBX build the buffer inside ``_setup_model`` without passing the env; walking up
-    to that frame lets ``replay_buffer_class=`` alone pick the known termination function.
+    to that frame lets ``replay_buffer_class=`` alone pick what the buffer needs from the task
+    (its known termination function, its ``compute_reward``).
     """
     from stable_baselines3.common.base_class import BaseAlgorithm
 
-    frame = sys._getframe(2)
+    frame = sys._getframe(1)
     for _ in range(max_depth):
         if frame is None:
             return None
         owner = frame.f_locals.get("self")
         if isinstance(owner, BaseAlgorithm) and owner.env is not None:
-            spec = owner.env.get_attr("spec", indices=[0])[0]
-            return None if spec is None else spec.id
+            return owner.env.get_attr("spec", indices=[0])[0]
         frame = frame.f_back
     return None
+
+
+def _discover_env_id() -> str | None:
+    spec = discover_agent_env_spec()
+    return None if spec is None else spec.id
 
 
 class MixupReplayBuffer(ReplayBuffer):
@@ -55,6 +60,8 @@ class MixupReplayBuffer(ReplayBuffer):
         (all envs counted); ``None`` updates only at episode ends, as in the thesis.
     :param seed: seed of the buffer's own generator (sampling, mixup, subsampling). ``None``
         draws it from numpy's global state, which SB3's ``seed=`` has already seeded.
+    :param z_observation_columns: the observation columns that enter z-space with the
+        action (``None``: all of them).
     """
 
     def __init__(
@@ -70,6 +77,7 @@ class MixupReplayBuffer(ReplayBuffer):
         termination_fn: str | TerminationFn | None = None,
         update_every: int | None = None,
         seed: int | None = None,
+        z_observation_columns: np.ndarray | None = None,
     ) -> None:
         for name, space in (
             ("observation_space", observation_space),
@@ -101,7 +109,13 @@ class MixupReplayBuffer(ReplayBuffer):
         self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
         self.rng = np.random.default_rng(self.seed)
         obs_dim, act_dim = observation_space.shape[0], self.action_dim
-        self.obs_dim, self.z_dim = obs_dim, obs_dim + act_dim
+        # the observation columns of z-space (all; the goal-conditioned buffers leave out the
+        # achieved goal, z = (s, g, a) as in the thesis' Section 4.3)
+        self.z_columns = (
+            None if z_observation_columns is None else np.asarray(z_observation_columns, int)
+        )
+        z_obs_dim = obs_dim if self.z_columns is None else len(self.z_columns)
+        self.obs_dim, self.z_dim = obs_dim, z_obs_dim + act_dim
         self.zscore = RunningZScore(self.z_dim)
         self.action_low = action_space.low.astype(self.actions.dtype)
         self.action_high = action_space.high.astype(self.actions.dtype)
@@ -155,13 +169,10 @@ class MixupReplayBuffer(ReplayBuffer):
 
     def raw_z(self, slots: np.ndarray) -> np.ndarray:
         """Unstandardized (obs, action) rows of the given slots."""
-        return np.concatenate(
-            [
-                self._flat(self.observations).take(slots, axis=0),
-                self._flat(self.actions).take(slots, axis=0),
-            ],
-            axis=1,
-        )
+        obs = self._flat(self.observations).take(slots, axis=0)
+        if self.z_columns is not None:
+            obs = obs.take(self.z_columns, axis=1)
+        return np.concatenate([obs, self._flat(self.actions).take(slots, axis=0)], axis=1)
 
     def z(self, slots: np.ndarray) -> np.ndarray:
         """Standardized (obs, action) rows: the z-space the clusters live in."""
@@ -191,6 +202,42 @@ class MixupReplayBuffer(ReplayBuffer):
         due = self.update_every is not None and self._since_update >= self.update_every
         if episode_end or due:
             self.cluster_update()
+
+    def extend(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        timeouts: np.ndarray,
+    ) -> None:
+        """Write a block of ``len(obs)`` transitions at once (single-env storage only).
+
+        The goal-conditioned buffers store a whole relabeled episode this way; the caller
+        runs :meth:`cluster_update` afterwards. A block longer than the capacity keeps its
+        last ``buffer_size`` rows, as ring-buffer adds would.
+        """
+        if self.n_envs != 1:
+            raise ValueError("extend: only single-env storage can take a block of transitions")
+        n = len(obs)
+        keep = slice(max(0, n - self.buffer_size), n)
+        start = self.pos + keep.start
+        rows = (start + np.arange(n - keep.start)) % self.buffer_size
+        self.observations[rows, 0] = obs[keep]
+        self.next_observations[rows, 0] = next_obs[keep]
+        self.actions[rows, 0] = actions[keep].reshape(len(rows), -1)
+        self.rewards[rows, 0] = rewards[keep]
+        self.dones[rows, 0] = dones[keep]
+        if self.handle_timeout_termination:
+            self.timeouts[rows, 0] = timeouts[keep]
+        self.full = self.full or self.pos + n >= self.buffer_size
+        self.pos = (self.pos + n) % self.buffer_size
+        self._pending_rows.extend(rows.tolist())
+        self._since_update += len(rows)
+        begin = time.perf_counter()
+        self._on_insert(rows)
+        self.insert_time += time.perf_counter() - begin
 
     def cluster_update(self) -> None:
         """Feed the transitions stored since the last update to the z-score and the model."""

@@ -311,6 +311,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
         update_every: int | None = None,
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
+        z_observation_columns: np.ndarray | None = None,
         kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
         kmeans_max_iter: int = 5,
         relocate_fraction: float = 0.05,
@@ -374,6 +375,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
             termination_fn=termination_fn,
             update_every=update_every,
             seed=seed,
+            z_observation_columns=z_observation_columns,
         )
         self.variant, self.n_clusters, self.alpha = variant, int(n_clusters), float(alpha)
         capacity = self.buffer_size * self.n_envs

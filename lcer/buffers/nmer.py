@@ -41,6 +41,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
         update_every: int | None = None,
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
+        z_observation_columns: np.ndarray | None = None,
     ) -> None:
         if (
             isinstance(n_neighbors, bool)
@@ -63,6 +64,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
             termination_fn=termination_fn,
             update_every=update_every,
             seed=seed,
+            z_observation_columns=z_observation_columns,
         )
         self.n_neighbors, self.mixup_alpha, self.knn_backend = (
             int(n_neighbors),
