@@ -1,4 +1,4 @@
-"""Sample efficiency at the thesis' checkpoints, printed like Tables 5.3-5.6.
+"""Sample efficiency at the thesis' checkpoints, printed like Tables 5.3-5.9.
 
 Quick scale (default, fits a 2-core machine): InvertedPendulum-v5, 3 seeds, agents sac,
 sac-utd10, lcer-rm, lcer-cc, nmer, 10k steps, evaluated at 5k and 10k. Every run is an
@@ -8,8 +8,11 @@ reuses finished ones, so it can be interrupted at any time.
     python benchmarks/sample_efficiency.py                       # quick scale
     python benchmarks/sample_efficiency.py --env Hopper-v5 --agents sac,sac-utd20,lcer-rm \
         --checkpoints 30000,60000,90000,120000                    # thesis scale, one env
+    python benchmarks/sample_efficiency.py --env FetchReach-v4 \
+        --agents sac,her-sac,her-sac-nub200,her-lcer-rm,her-lcer-cc,her-nmer   # goal task
 
-Statistics: per seed, the mean return of 10 deterministic evaluation episodes at the step;
+Statistics: per seed, the mean return (goal tasks: the success rate, from
+``info["is_success"]`` at episode end) of 10 deterministic evaluation episodes at the step;
 the table shows the mean over seeds (μ) and the interquartile range over seeds (IQR).
 No smoothing (the thesis smooths its figures with an exponential factor of 0.75).
 """
@@ -25,25 +28,64 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, machine_line
 
-# Table 5.3 (InvertedPendulum-v2, 5k / 10k / 15k): the thesis' anchors for the quick scale
-THESIS_TABLE_5_3 = {
-    "lcer-cc": (901, 1000, 1000),
-    "lcer-rm": (903, 872, 999),
-    "nmer": (967, 999, 1000),
-    "sac": (92, 77, 948),
-    "sac-utd10": (964, 961, 998),
+# The thesis' tables at their checkpoints, as anchors next to our figures (v2 / v1 tasks)
+THESIS_TABLES: dict[str, tuple[str, tuple[int, ...], dict[str, tuple[float, ...]]]] = {
+    "InvertedPendulum": (
+        "Table 5.3",
+        (5000, 10000, 15000),
+        {
+            "lcer-cc": (901, 1000, 1000),
+            "lcer-rm": (903, 872, 999),
+            "nmer": (967, 999, 1000),
+            "sac": (92, 77, 948),
+            "sac-utd10": (964, 961, 998),
+        },
+    ),
+    "FetchReach": (
+        "Table 5.8 (success %)",
+        (10000, 20000, 30000),
+        {
+            "her-lcer-cc": (99, 100, 100),
+            "her-lcer-rm": (99, 100, 100),
+            "her-nmer": (99, 100, 100),
+            "her-sac": (87, 100, 100),
+            "her-sac-nub200": (99, 100, 100),
+            "sac": (2, 26, 99),
+            "sac-nub200": (35, 67, 67),
+        },
+    ),
+    "HandReach": (
+        "Table 5.9, ShadowHandReach (success %)",
+        (10000, 20000, 30000, 40000, 50000),
+        {
+            "her-lcer-cc": (98, 100, 100, 100, 100),
+            "her-lcer-rm": (99, 100, 100, 100, 100),
+            "her-nmer": (91, 93, 91, 93, 93),
+            "her-sac": (84, 100, 100, 100, 100),
+            "her-sac-nub200": (65, 80, 80, 79, 80),
+            "sac": (0, 0, 0, 0, 1),
+            "sac-nub200": (0, 0, 0, 0, 0),
+        },
+    ),
 }
-THESIS_STEPS_5_3 = (5000, 10000, 15000)
 
 
-def summarize(rows_by_seed: list[list[dict]], step: int) -> tuple[float, float, int]:
+def thesis_anchor(env: str) -> tuple[str, tuple[int, ...], dict[str, tuple[float, ...]]] | None:
+    for prefix, table in THESIS_TABLES.items():
+        if env.startswith(prefix):
+            return table
+    return None
+
+
+def summarize(rows_by_seed: list[list[dict]], step: int, column: str) -> tuple[float, float]:
+    """Mean over seeds and IQR over seeds of ``column`` at ``step``."""
     import numpy as np
 
-    values = [row["eval_mean"] for rows in rows_by_seed for row in rows if row["timesteps"] == step]
+    values = [row[column] for rows in rows_by_seed for row in rows if row["timesteps"] == step]
     if not values:
-        return float("nan"), float("nan"), 0
+        return float("nan"), float("nan")
     q25, q75 = np.percentile(values, [25, 75])
-    return float(np.mean(values)), float(q75 - q25), len(values)
+    return float(np.mean(values)), float(q75 - q25)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,12 +122,20 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{len(jobs)} runs of {args.env} to {max(checkpoints)} steps, into {out}", flush=True)
     results = run_jobs(jobs, out, workers=args.workers, on_done=report)
 
+    goal_task = any(
+        row["eval_success_rate"] == row["eval_success_rate"] for rows in results for row in rows
+    )
+    column, scale, unit = (
+        ("eval_success_rate", 100.0, "success %") if goal_task else ("eval_mean", 1.0, "return")
+    )
+    anchor = thesis_anchor(args.env)
+    label = f"thesis {anchor[0]}" if anchor else "thesis"
     lines = [
-        f"## Sample efficiency: {args.env} ({args.framework}, seeds {args.seeds})",
+        f"## Sample efficiency: {args.env}, {unit} ({args.framework}, seeds {args.seeds})",
         "",
         "| agent | "
         + " | ".join(f"{c / 1000:g}k μ | {c / 1000:g}k IQR" for c in checkpoints)
-        + " | thesis (v2) "
+        + f" | {label}: "
         + " / ".join(f"{s / 1000:g}k" for s in checkpoints)
         + " |",
         "|---" * (1 + 2 * len(checkpoints) + 1) + "|",
@@ -93,23 +143,24 @@ def main(argv: list[str] | None = None) -> int:
     headline = {}
     for agent in agents:
         rows_by_seed = [rows for job, rows in zip(jobs, results, strict=True) if job.agent == agent]
-        cells, thesis = [], THESIS_TABLE_5_3.get(agent) if "InvertedPendulum" in args.env else None
+        cells = []
         for step in checkpoints:
-            mean, iqr, _ = summarize(rows_by_seed, step)
-            cells += [f"{mean:.0f}", f"{iqr:.0f}"]
-            headline[(agent, step)] = mean
-        anchor = "-"
-        if thesis is not None:
-            anchor = " / ".join(
-                str(thesis[THESIS_STEPS_5_3.index(s)]) if s in THESIS_STEPS_5_3 else "-"
-                for s in checkpoints
+            mean, iqr = summarize(rows_by_seed, step, column)
+            cells += [f"{scale * mean:.0f}", f"{scale * iqr:.0f}"]
+            headline[(agent, step)] = scale * mean
+        thesis = "-"
+        if anchor is not None and agent in anchor[2]:
+            steps, values = anchor[1], anchor[2][agent]
+            thesis = " / ".join(
+                f"{values[steps.index(s)]:g}" if s in steps else "-" for s in checkpoints
             )
-        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {anchor} |")
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {thesis} |")
     lines += [
         "",
-        "μ: mean over seeds of the 10-episode deterministic evaluation mean; IQR over seeds.",
-        "The thesis ran the v2 tasks (mujoco-py); v5 differs in details of the model and "
-        "reward, so the anchors show the expected shape, not exact targets.",
+        f"μ: mean over seeds of the {unit} of 10 deterministic evaluation episodes; IQR over "
+        "seeds. The thesis ran gym's v2 MuJoCo tasks (mujoco-py) and ShadowHand-Gym (PyBullet); "
+        "v5 and gymnasium-robotics differ in model and reward details, so the anchors show the "
+        "expected shape, not exact targets.",
     ]
     table = "\n".join(lines)
     print()
@@ -119,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
     (RESULTS / name).write_text(machine_line() + "\n\n" + table + "\n")
     first = checkpoints[0]
     summary = ", ".join(f"{a} {headline[(a, first)]:.0f}" for a in agents)
-    print(f"\nheadline: mean eval return at {first} steps: {summary}")
+    print(f"\nheadline: mean eval {unit} at {first} steps: {summary}")
     return 0
 
 
