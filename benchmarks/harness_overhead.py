@@ -4,7 +4,8 @@ Hopper-v5 with ``sac-utd20`` (Table B.2's UTD), the preset's 5000 warm-up steps,
 ``--after`` steps of training (default 2000, i.e. 40 000 gradient steps). ``lcer train`` adds
 its evaluations (preset: every 5000 steps and at the end, 10 episodes), checkpoints of model
 and replay buffer, TensorBoard logging and ``progress.csv``. Both runs are timed in this
-process, one after the other, with the same seed and hyperparameters.
+process, one after the other (the order alternates between repeats), with the same seed and
+hyperparameters, after a warm-up run that compiles the JAX training step once.
 
     python benchmarks/harness_overhead.py [--after 2000] [--repeats 1]
 """
@@ -56,17 +57,25 @@ def main(argv: list[str] | None = None) -> int:
     print(machine_line())
     print(f"{ENV} {AGENT}: {steps} steps ({args.after} after learning starts)", flush=True)
     bare_times, harness_times = [], []
+    # XLA caches compiled programs in-process: compile once before timing, so that neither
+    # run pays it (otherwise the first one is ~5% slower)
+    warmup = bare_run(env_preset(ENV)["learning_starts"] + 50, seed=99)
+    print(f"  warm-up (JIT compile): {warmup:.1f} s", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
-            bare_times.append(bare_run(steps, seed=repeat))
-            print(f"  bare SAC.learn: {bare_times[-1]:.1f} s", flush=True)
-            seconds, last = harness_run(steps, repeat, Path(tmp) / f"r{repeat}")
-            harness_times.append(seconds)
-            print(
-                f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
-                f"steps, eval {last['eval_mean']:.0f})",
-                flush=True,
-            )
+            order = ("bare", "lcer") if repeat % 2 == 0 else ("lcer", "bare")
+            for which in order:
+                if which == "bare":
+                    bare_times.append(bare_run(steps, seed=repeat))
+                    print(f"  bare SAC.learn: {bare_times[-1]:.1f} s", flush=True)
+                    continue
+                seconds, last = harness_run(steps, repeat, Path(tmp) / f"r{repeat}")
+                harness_times.append(seconds)
+                print(
+                    f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
+                    f"steps, eval {last['eval_mean']:.0f})",
+                    flush=True,
+                )
     bare, harness = min(bare_times), min(harness_times)
     ratio = harness / bare
     table = "\n".join(
