@@ -50,6 +50,7 @@ class RunConfig:
     n_neighbors: int = _opt("NMER neighbours")
     n_sampled_goal: int = _opt("HER: relabeled goals per transition (strategy 'future')")
     her_gradient_steps: int = _opt("her-sac: gradient steps per episode (Table B.3's HER row)")
+    normalize_observations: bool = _opt("standardize observations and goals (VecNormalize)")
     termination: str = _opt("env id whose known termination function relabels mixup, or 'never'")
     eval_every: int = _opt("evaluate every this many env steps")
     eval_episodes: int = _opt("deterministic evaluation episodes")
@@ -151,6 +152,10 @@ def validate(config: RunConfig) -> None:
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    if not isinstance(config.normalize_observations, bool):
+        raise ValueError(
+            f"normalize_observations must be true or false, got {config.normalize_observations!r}"
+        )
     if not isinstance(config.n_sampled_goal, int) or config.n_sampled_goal < 0:
         raise ValueError(f"n_sampled_goal must be an integer >= 0, got {config.n_sampled_goal!r}")
     for name in ("learning_rate", "tau", "ent_coef_init"):
@@ -204,7 +209,20 @@ def _parse_entropy(text: str) -> float | str:
         raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
 
 
-_PARSERS = {"net_arch": _parse_net_arch, "target_entropy": _parse_entropy}
+def _parse_bool(text: str) -> bool:
+    lowered = text.lower()
+    if lowered in ("true", "1", "yes", "on"):
+        return True
+    if lowered in ("false", "0", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true or false, got {text!r}")
+
+
+_PARSERS = {
+    "net_arch": _parse_net_arch,
+    "target_entropy": _parse_entropy,
+    "normalize_observations": _parse_bool,
+}
 _TYPES = {"int": int, "float": float, "str": str}
 
 

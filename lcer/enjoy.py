@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from lcer.rundir import RunDirectory
+from lcer.rundir import VEC_NORMALIZE, RunDirectory
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
@@ -40,7 +41,12 @@ def enjoy(
         headless_rendering()
     from lcer.training import sac_class, task_env
 
-    model = sac_class(config.framework).load(model_path, device=config.device)
+    # playing needs no replay buffer: SB3's own, of one slot, instead of the run's
+    no_buffer = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
+    model = sac_class(config.framework).load(
+        model_path, device=config.device, custom_objects=no_buffer
+    )
+    normalizer = _load_normalizer(model_path.parent / VEC_NORMALIZE)
     env = task_env(config, render_mode="rgb_array" if video is not None else None)
     frames: list[np.ndarray] = []
     returns = []
@@ -51,7 +57,8 @@ def enjoy(
             if video is not None:
                 frames.append(env.render())
             while not done:
-                action, _ = model.predict(obs, deterministic=deterministic)
+                seen = obs if normalizer is None else normalizer.normalize_obs(obs)
+                action, _ = model.predict(seen, deterministic=deterministic)
                 obs, reward, terminated, truncated, _ = env.step(action)
                 total += float(reward)
                 done = terminated or truncated
@@ -64,6 +71,16 @@ def enjoy(
     if video is not None:
         write_video(Path(video), frames, fps)
     return returns
+
+
+def _load_normalizer(path: Path) -> Any:
+    """The run's observation statistics (``normalize_observations``), or ``None``."""
+    if not path.is_file():
+        return None
+    import pickle
+
+    with path.open("rb") as handle:
+        return pickle.load(handle)  # VecNormalize without its env: normalize_obs only
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:

@@ -6,7 +6,7 @@ Layout::
     RUN_DIR/progress.csv         one row per evaluation (see PROGRESS_COLUMNS)
     RUN_DIR/tb/                  TensorBoard events (SB3 logger)
     RUN_DIR/checkpoints/step_N/  model.zip, replay_buffer.pkl, state.json (the last two kept)
-    RUN_DIR/model.zip            the final model
+    RUN_DIR/model.zip            the final model (+ vecnormalize.pkl with normalize_observations)
     RUN_DIR/state.json           written when the run finished
 
 Writes are crash-safe: a checkpoint is built in a temporary folder and renamed into place,
@@ -44,6 +44,7 @@ PROGRESS_COLUMNS = [
     "eval_success_rate",
 ]
 KEEP_CHECKPOINTS = 2
+VEC_NORMALIZE = "vecnormalize.pkl"
 
 
 class RunDirectory:
@@ -147,6 +148,9 @@ class RunDirectory:
         tmp.mkdir()
         model.save(tmp / "model.zip")
         model.save_replay_buffer(tmp / "replay_buffer.pkl")
+        normalizer = model.get_vec_normalize_env()
+        if normalizer is not None:  # its running statistics belong to the model
+            normalizer.save(tmp / VEC_NORMALIZE)
         _atomic_write(tmp / "state.json", json.dumps({**state, "timesteps": timesteps}) + "\n")
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)

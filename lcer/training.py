@@ -22,7 +22,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from lcer.config import RunConfig, resolve_config
 from lcer.envs import is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
-from lcer.rundir import RunDirectory
+from lcer.rundir import VEC_NORMALIZE, RunDirectory
 from lcer.termination import never_terminates, termination_fn_for
 
 
@@ -233,12 +233,16 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     algorithm = sac_class(config.framework)
     env = task_env(config)
     eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
+    if config.normalize_observations:  # Table B.3's "normalizing states and goals"
+        env = _normalized(env, config, None)
     start_step, wall_offset, resumed_from = 0, 0.0, None
     checkpoint = run.latest_checkpoint() if resume else None
     if checkpoint is not None:
         state = run.checkpoint_state(checkpoint)
         start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
         resumed_from = start_step
+        if config.normalize_observations:  # continue with the checkpoint's statistics
+            env = _normalized(env.venv, config, checkpoint / VEC_NORMALIZE)
         model = algorithm.load(checkpoint / "model.zip", env=env, device=config.device)
         model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         if hasattr(model.replay_buffer, "flush_episodes"):  # HER mixup: close the episode
@@ -261,6 +265,8 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
                 log_interval=10,
             )
         model.save(run.final_model_path)
+        if model.get_vec_normalize_env() is not None:
+            model.get_vec_normalize_env().save(run.path / VEC_NORMALIZE)
         run.mark_finished({"timesteps": config.steps, "wall_time_s": callback.wall_time()})
     finally:
         callback.close()
@@ -268,6 +274,17 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         for eval_env in eval_envs:
             eval_env.close()
     return TrainResult(run.path, run.read_progress(), resumed_from=resumed_from)
+
+
+def _normalized(env: Any, config: RunConfig, stats: Path | None) -> Any:
+    """``VecNormalize`` of observations (and goals) only; rewards stay the task's."""
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
+
+    venv = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: Monitor(env)])
+    if stats is not None:
+        return VecNormalize.load(str(stats), venv)
+    return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=config.gamma)
 
 
 class RunCallback(BaseCallback):
@@ -331,7 +348,11 @@ class RunCallback(BaseCallback):
         self._rate_mark = (now, self.num_timesteps, self.model._n_updates)
 
     def _evaluate(self, step: int) -> None:
+        normalizer = self.model.get_vec_normalize_env()
+
         def policy(obs: np.ndarray) -> np.ndarray:
+            if normalizer is not None:
+                obs = normalizer.normalize_obs(obs)
             return self.model.predict(obs, deterministic=True)[0]
 
         seeds = episode_seeds(self.config.seed, step, len(self.eval_envs))

@@ -118,3 +118,35 @@ def test_her_presets_follow_table_b3():
     block = resolve_config("HandManipulateBlock-v1", "her-sac-nub400")
     assert (block.gradient_steps, block.train_every) == (400, "episode")
     assert np.isclose(resolve_config("HandManipulateBlock-v1", "her-lcer-rm").target_entropy, 0.01)
+
+
+def test_normalized_observations_are_checkpointed_and_resumed(tmp_path, capsys):
+    import shutil
+
+    args = [
+        "train",
+        "--env",
+        "FetchReach-v4",
+        "--agent",
+        "her-lcer-rm",
+        "--out",
+        str(tmp_path),
+        *TINY,
+        "--gradient-steps",
+        "5",
+        "--normalize-observations",
+        "true",
+    ]
+    assert main(args) == 0
+    run = RunDirectory(tmp_path / "FetchReach-v4_her-lcer-rm_s0")
+    assert run.config().normalize_observations is True
+    assert (run.path / "vecnormalize.pkl").is_file()
+    assert all((c / "vecnormalize.pkl").is_file() for c in run.checkpoints())
+    # pretend the process died after the checkpoint at step 150
+    for path in (run.final_model_path, run.state_path):
+        path.unlink()
+    shutil.rmtree(run.latest_checkpoint())
+    assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
+    assert "resumed from the checkpoint at step 150" in capsys.readouterr().out
+    assert [r["timesteps"] for r in run.read_progress()] == [150, 300]
+    assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0

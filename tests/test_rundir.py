@@ -18,6 +18,9 @@ class FakeModel:
     def save_replay_buffer(self, path):
         path.write_text("buffer")
 
+    def get_vec_normalize_env(self):
+        return None
+
 
 def _row(step):
     return {
