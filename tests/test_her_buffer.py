@@ -213,3 +213,39 @@ def test_bad_input_is_named():
         make(goal_selection_strategy="past")
     with pytest.raises(ValueError, match="n_sampled_goal"):
         make(n_sampled_goal=-1)
+
+
+@pytest.mark.parametrize("variant", ["rm", "cc"])
+def test_wrap_around_keeps_rewards_and_samples_consistent(variant):
+    buf = make(buffer_size=330, variant=variant)  # 200 steps x 5 stored rows wrap three times
+    play(buf, 200)
+    assert buf.full and buf.n_stored == 330
+    obs, nxt, rewards, _ = stored(buf)
+    layout = buf.goal_layout
+    np.testing.assert_array_equal(
+        rewards, sparse_reward(nxt[:, layout.achieved], obs[:, layout.desired], None)
+    )
+    batch = buf.sample(2048)
+    np.testing.assert_array_equal(
+        batch.rewards.numpy().ravel(),
+        sparse_reward(
+            batch.next_observations["achieved_goal"].numpy(),
+            batch.observations["desired_goal"].numpy(),
+            None,
+        ),
+    )
+    if variant == "rm":
+        assert (buf.labels[:330] >= 0).all()
+
+
+def test_same_seed_same_samples():
+    a, b = make(seed=3), make(seed=3)
+    play(a, 150)
+    play(b, 150)
+    x, y = a.sample(256), b.sample(256)
+    for key in x.observations:
+        np.testing.assert_array_equal(x.observations[key].numpy(), y.observations[key].numpy())
+    np.testing.assert_array_equal(x.actions.numpy(), y.actions.numpy())
+    other = make(seed=4)
+    play(other, 150)
+    assert not np.array_equal(other.sample(256).actions.numpy(), x.actions.numpy())
