@@ -112,8 +112,8 @@ def resolve_config(
     values["thesis_checkpoints"] = list(preset.get("checkpoints", []))
     layered = dict(load_toml(config_file)) if config_file else {}
     layered.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    for key in ("env", "agent"):
-        if key in layered and layered.pop(key) not in (None, locals()[key]):
+    for key, given in (("env", env), ("agent", agent)):
+        if layered.pop(key, None) not in (None, given):
             raise ValueError(f"'{key}' is given twice with different values")
     if spec.gradient_steps is not None:
         for key in ("gradient_steps", "train_every"):

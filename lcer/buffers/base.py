@@ -193,12 +193,19 @@ class MixupReplayBuffer(ReplayBuffer):
     ) -> None:
         row = self.pos
         super().add(obs, next_obs, action, reward, done, infos)
-        self._pending_rows.append(row)
-        self._since_update += self.n_envs
+        self._record_insert(np.array([row]))
+        self.update_if_due(episode_end=bool(np.any(done)))
+
+    def _record_insert(self, rows: np.ndarray) -> None:
+        """Bookkeeping of freshly written rows: pending for the next update, labeled now."""
+        self._pending_rows.extend(rows.tolist())
+        self._since_update += len(rows) * self.n_envs
         start = time.perf_counter()
-        self._on_insert(self._row_slots(np.array([row])))
+        self._on_insert(self._row_slots(rows))
         self.insert_time += time.perf_counter() - start
-        episode_end = bool(np.any(done))
+
+    def update_if_due(self, episode_end: bool) -> None:
+        """The update schedule: at any episode end, and every ``update_every`` transitions."""
         due = self.update_every is not None and self._since_update >= self.update_every
         if episode_end or due:
             self.cluster_update()
@@ -233,11 +240,7 @@ class MixupReplayBuffer(ReplayBuffer):
             self.timeouts[rows, 0] = timeouts[keep]
         self.full = self.full or self.pos + n >= self.buffer_size
         self.pos = (self.pos + n) % self.buffer_size
-        self._pending_rows.extend(rows.tolist())
-        self._since_update += len(rows)
-        begin = time.perf_counter()
-        self._on_insert(rows)
-        self.insert_time += time.perf_counter() - begin
+        self._record_insert(rows)
 
     def cluster_update(self) -> None:
         """Feed the transitions stored since the last update to the z-score and the model."""

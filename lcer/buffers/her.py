@@ -241,9 +241,7 @@ class GoalConditionedMixin:
             if dones[i]:
                 self._store_episode(i)
                 stored = True
-        due = self.update_every is not None and self._since_update >= self.update_every
-        if stored or due:
-            self.cluster_update()
+        self.update_if_due(episode_end=stored)
 
     def flush_episodes(self) -> None:
         """Store the unfinished episodes as truncated (before the env restarts, e.g. on
