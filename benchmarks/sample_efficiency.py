@@ -98,20 +98,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--framework", default="sbx", choices=["sbx", "sb3"])
     parser.add_argument("--out", default=str(RESULTS / "runs"))
     args = parser.parse_args(argv)
-    from lcer.experiments.runner import Job, run_jobs
+    from lcer.experiments.runner import Outcome, TrainJob, run_jobs
 
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     seeds = [int(s) for s in args.seeds.split(",")]
     checkpoints = [int(c) for c in args.checkpoints.split(",")]
     out = Path(args.out) / args.framework
     overrides = {"steps": max(checkpoints), "framework": args.framework}
-    jobs = [Job(args.env, agent, seed, overrides) for agent in agents for seed in seeds]
+    jobs = [TrainJob(args.env, agent, seed, overrides) for agent in agents for seed in seeds]
     # the slowest (highest UTD) jobs first, so the pool's cores finish together
     jobs.sort(key=lambda job: job.agent == "sac")
     start = time.perf_counter()
 
-    def report(job: Job, rows: list[dict]) -> None:
-        last = rows[-1]
+    def report(outcome: Outcome) -> None:
+        if not outcome.ok:
+            print(f"  FAILED {outcome.job.name}: {outcome.error}", flush=True)
+            return
+        job, last = outcome.job, outcome.rows[-1]
         print(
             f"  done {job.name}: eval {last['eval_mean']:.1f} at {int(last['timesteps'])}, "
             f"{last['wall_time_s']:.0f} s in the run, {time.perf_counter() - start:.0f} s so far",
@@ -120,7 +123,11 @@ def main(argv: list[str] | None = None) -> int:
 
     print(machine_line())
     print(f"{len(jobs)} runs of {args.env} to {max(checkpoints)} steps, into {out}", flush=True)
-    results = run_jobs(jobs, out, workers=args.workers, on_done=report)
+    outcomes = run_jobs(jobs, out, workers=args.workers, on_done=report)
+    if not all(o.ok for o in outcomes):
+        print("some runs failed; rerun the same command to retry them", file=sys.stderr)
+        return 1
+    results = [o.rows for o in outcomes]
 
     goal_task = any(
         row["eval_success_rate"] == row["eval_success_rate"] for rows in results for row in rows

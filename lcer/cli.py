@@ -1,4 +1,4 @@
-"""``lcer train`` and ``lcer enjoy``: the command line over :mod:`lcer.training`, :mod:`lcer.enjoy`.
+"""``lcer train``, ``enjoy``, ``suite`` and ``report``: the command line over the library.
 
 Every bad input ends in one line ``lcer <command>: error: ...`` and exit code 2; an
 interrupted run (Ctrl-C, SIGTERM) says how to resume it and exits with 130.
@@ -48,11 +48,39 @@ def _enjoy_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--stochastic", action="store_true", help="sample actions")
 
 
+def _suite_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("suite", help="run a thesis table's envs x agents x seeds")
+    actions = parser.add_subparsers(dest="suite_command", required=True, parser_class=OneLineParser)
+    actions.add_parser("list", help="the built-in suites")
+    run = actions.add_parser(
+        "run",
+        help="run (or resume) every run of a suite",
+        description="Every (env, agent, seed) becomes an lcer train run directory under --out. "
+        "Rerunning the command skips finished runs and resumes interrupted ones.",
+    )
+    run.add_argument("suite", metavar="NAME|FILE", help="built-in suite name or a suite .toml")
+    run.add_argument("--scale", default="quick", help="quick (default) or thesis")
+    run.add_argument("--out", help="results folder (default: results/NAME-SCALE)")
+    run.add_argument("--workers", type=int, help="local processes (default: one per core)")
+    run.add_argument("--backend", choices=("local", "ray"), default="local")
+    run.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or auto)")
+    run.add_argument("--cpus-per-run", type=int, default=1, help="Ray: CPUs each run declares")
+    run.add_argument("--gpus-per-run", type=float, default=0, help="Ray: GPUs each run declares")
+
+
+def _report_parser(sub: argparse._SubParsersAction) -> None:
+    parser = sub.add_parser("report", help="tables and figures from run directories")
+    parser.add_argument("dir", metavar="DIR", help="folder of run directories (a suite's --out)")
+    parser.add_argument("--out", help="report folder (default: DIR/report)")
+
+
 def build_parser() -> OneLineParser:
     parser = OneLineParser(prog="lcer", description="Local Cluster Experience Replay")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     _train_parser(sub)
     _enjoy_parser(sub)
+    _suite_parser(sub)
+    _report_parser(sub)
     return parser
 
 
@@ -121,6 +149,42 @@ def _enjoy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from lcer.experiments.suite import builtin_suites, run_suite
+
+    if args.suite_command == "list":
+        print("\n".join(builtin_suites()))
+        return 0
+    try:
+        outcomes = run_suite(
+            args.suite,
+            scale=args.scale,
+            out=args.out,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            cpus_per_run=args.cpus_per_run,
+            gpus_per_run=args.gpus_per_run,
+            log=lambda line: print(line, flush=True),
+        )
+    except KeyboardInterrupt:
+        print("\nlcer suite: interrupted; rerun the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    failed = [o for o in outcomes if not o.ok]
+    for outcome in failed:
+        print(f"FAILED {outcome.job.name}: {outcome.error}", file=sys.stderr)
+    print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs finished")
+    return 1 if failed else 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    from lcer.reporting.report import write_report
+
+    path = write_report(args.dir, args.out)
+    print(f"report written to {path}")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -128,6 +192,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == "train":
         return _train(args, sub)
     try:
+        if args.command == "suite":
+            return _suite(args, sub)
+        if args.command == "report":
+            return _report(args)
         return _enjoy(args)
     except ValueError as exc:
         sub.error(str(exc))

@@ -1,8 +1,9 @@
-"""The pinned worker pool: jobs run on their own core, and a rerun reuses finished runs."""
+"""The pinned worker pool: jobs run on their own cores, a rerun reuses finished runs, and a
+failing job is reported without stopping the others."""
 
 import pytest
 
-from lcer.experiments.runner import Job, run_jobs
+from lcer.experiments.runner import TrainJob, core_shares, run_jobs
 
 TINY = {
     "steps": 200,
@@ -11,24 +12,41 @@ TINY = {
     "eval_episodes": 2,
     "net_arch": [16, 16],
     "batch_size": 16,
+    "framework": "sb3",
 }
 
 
 def test_jobs_run_in_parallel_and_a_rerun_reuses_them(tmp_path):
-    jobs = [Job("InvertedPendulum-v5", "sac", seed, TINY) for seed in (0, 1)]
+    jobs = [TrainJob("InvertedPendulum-v5", "sac", seed, TINY) for seed in (0, 1)]
     first = run_jobs(jobs, tmp_path, workers=2)
-    assert [[row["timesteps"] for row in rows] for rows in first] == [[100, 200], [100, 200]]
+    assert all(o.ok and not o.skipped for o in first)
+    assert [[row["timesteps"] for row in o.rows] for o in first] == [[100, 200], [100, 200]]
     stamps = [(tmp_path / job.name / "progress.csv").stat().st_mtime_ns for job in jobs]
     again = run_jobs(jobs, tmp_path, workers=2)
+    assert all(o.skipped for o in again)
     columns = ("timesteps", "wall_time_s", "eval_mean", "gradient_steps")
-    for rows_again, rows_first in zip(again, first, strict=True):
-        assert [[r[c] for c in columns] for r in rows_again] == [
-            [r[c] for c in columns] for r in rows_first
+    for second, before in zip(again, first, strict=True):
+        assert [[r[c] for c in columns] for r in second.rows] == [
+            [r[c] for c in columns] for r in before.rows
         ]
     assert [(tmp_path / job.name / "progress.csv").stat().st_mtime_ns for job in jobs] == stamps
 
 
+def test_a_failing_job_is_reported_and_the_others_finish(tmp_path):
+    good = TrainJob("InvertedPendulum-v5", "sac", 0, TINY)
+    bad = TrainJob("InvertedPendulum-v5", "sac", 1, {**TINY, "learning_starts": 500})
+    outcomes = run_jobs([bad, good], tmp_path, workers=2)
+    assert [o.ok for o in outcomes] == [False, True]
+    assert "steps (200) must exceed learning_starts (500)" in outcomes[0].error
+    assert outcomes[1].rows[-1]["timesteps"] == 200
+
+
 def test_duplicate_job_names_are_refused(tmp_path):
-    job = Job("InvertedPendulum-v5", "sac", 0, TINY)
+    job = TrainJob("InvertedPendulum-v5", "sac", 0, TINY)
     with pytest.raises(ValueError, match="share a run directory"):
         run_jobs([job, job], tmp_path)
+
+
+def test_core_shares_split_disjointly():
+    assert core_shares([0, 1, 2, 3, 4], 2) == [[0, 2, 4], [1, 3]]
+    assert core_shares([0, 1], 2) == [[0], [1]]

@@ -1,0 +1,228 @@
+"""The unit of work of a suite: one run into one directory, resumable, picklable.
+
+``TrainJob`` is an ``lcer train`` run. ``ComputeTimeJob`` times the cluster (neighbourhood)
+update of one buffer on a seeded transition stream (thesis Table 5.11). Both are plain
+dataclasses, so the local pool and Ray ship them to workers as they are.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+Rows = list[dict[str, float]]
+
+# compute-time methods: buffer class name and keywords (Table 5.11's rows)
+COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, str]]] = {
+    "lcer-cc-sklearn": ("lcer", {"variant": "cc", "minibatch_backend": "sklearn"}),
+    "lcer-cc": ("lcer", {"variant": "cc"}),
+    "lcer-rm-sklearn": ("lcer", {"variant": "rm", "kmeans_backend": "sklearn"}),
+    "lcer-rm": ("lcer", {"variant": "rm"}),
+    "nmer-sklearn": ("nmer", {"knn_backend": "sklearn"}),
+    "nmer": ("nmer", {"knn_backend": "faiss"}),
+}
+COMPUTE_TIME_SETTINGS = ("budget_s", "update_every")
+
+
+class Job:
+    """What the pool needs of a job: a run directory name, a check, and ``run(out)``."""
+
+    env: str
+    agent: str
+    seed: int
+
+    @property
+    def name(self) -> str:
+        from lcer.training import default_run_name
+
+        return default_run_name(self.env, self.agent, self.seed)
+
+    def check(self) -> None:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def run(self, out: str | Path) -> Rows:  # pragma: no cover - overridden
+        raise NotImplementedError
+
+    def is_finished(self, out: str | Path) -> bool:
+        return (Path(out) / self.name / "state.json").is_file()
+
+
+@dataclass(frozen=True)
+class TrainJob(Job):
+    """``lcer train --env ENV --agent AGENT --seed SEED`` plus RunConfig ``overrides``; the
+    ``checkpoints`` (if given) must each fall on an evaluation step."""
+
+    env: str
+    agent: str
+    seed: int
+    overrides: dict[str, Any] = field(default_factory=dict)
+    checkpoints: tuple[int, ...] | list[int] = ()
+
+    def check(self) -> None:
+        from lcer.config import resolve_config
+        from lcer.training import check_runnable
+
+        config = resolve_config(self.env, self.agent, {**self.overrides, "seed": self.seed})
+        check_runnable(config)
+        off = [c for c in self.checkpoints if c % config.eval_every]
+        if off:
+            raise ValueError(
+                f"{self.name}: checkpoints {off} are not multiples of eval_every "
+                f"({config.eval_every}); set eval_every in the suite's settings"
+            )
+
+    def run(self, out: str | Path) -> Rows:
+        """Train, resume or reuse the job's run directory under ``out``; its progress rows."""
+        from lcer.rundir import RunDirectory
+        from lcer.training import resume, train
+
+        path = Path(out) / self.name
+        if RunDirectory(path).config_path.exists():
+            return resume(path, progress=False).rows
+        return train(
+            self.env,
+            self.agent,
+            seed=self.seed,
+            out=out,
+            name=self.name,
+            progress=False,
+            **self.overrides,
+        ).rows
+
+
+@dataclass(frozen=True)
+class ComputeTimeJob(Job):
+    """Cumulative cluster-update time of method ``agent`` on ``env`` at ``checkpoints``.
+
+    The stream is a seeded uniform-random policy on the env (goal tasks: observation and
+    desired goal, z = (s, g, a)); the buffer updates every ``update_every`` transitions
+    (default: the env's episode length), so every method sees the same schedule. A method
+    whose cumulative time passes ``budget_s`` stops; its later checkpoints stay absent.
+    A rerun reuses a finished directory and restarts an unfinished one (a run is minutes).
+    """
+
+    env: str
+    agent: str
+    seed: int
+    steps: int
+    checkpoints: tuple[int, ...]
+    settings: dict[str, Any] = field(default_factory=dict)
+
+    def check(self) -> None:
+        from lcer.envs import check_env_id
+
+        if self.agent not in COMPUTE_TIME_METHODS:
+            raise ValueError(
+                f"compute-time method {self.agent!r} is unknown; "
+                f"methods: {', '.join(COMPUTE_TIME_METHODS)}"
+            )
+        unknown = sorted(set(self.settings) - set(COMPUTE_TIME_SETTINGS))
+        if unknown:
+            raise ValueError(
+                f"{self.name}: unknown compute-time setting(s) {', '.join(unknown)}; "
+                f"known: {', '.join(COMPUTE_TIME_SETTINGS)}"
+            )
+        check_env_id(self.env)
+
+    def run(self, out: str | Path) -> Rows:
+        from lcer.rundir import RunDirectory
+
+        path = Path(out) / self.name
+        run = RunDirectory(path)
+        if self.is_finished(out):
+            return run.read_progress()
+        shutil.rmtree(path, ignore_errors=True)
+        path.mkdir(parents=True)
+        (path / "compute_time.json").write_text(self.describe() + "\n", encoding="utf-8")
+        run.acquire()
+        obs, actions, next_obs, episode_length = random_stream(self.env, self.steps, self.seed)
+        update_every = int(self.settings.get("update_every", episode_length))
+        budget = float(self.settings.get("budget_s", math.inf))
+        buffer = self._buffer(obs.shape[1], actions.shape[1], update_every)
+        done, info = np.zeros(1, dtype=bool), [{}]
+        for t in range(self.steps):
+            buffer.add(obs[t : t + 1], next_obs[t : t + 1], actions[t : t + 1], [0.0], done, info)
+            if t + 1 in self.checkpoints:
+                row = {
+                    "timesteps": t + 1,
+                    "cluster_updates": buffer.n_cluster_updates,
+                    "cluster_update_time_s": round(buffer.cluster_update_time, 4),
+                }
+                run.append_progress(row)
+            if buffer.cluster_update_time > budget:
+                break
+        run.mark_finished({"timesteps": t + 1, "over_budget": buffer.cluster_update_time > budget})
+        run.release()
+        return run.read_progress()
+
+    def describe(self) -> str:
+        return json.dumps(
+            {
+                "kind": "compute-time",
+                "env": self.env,
+                "agent": self.agent,
+                "seed": self.seed,
+                "steps": self.steps,
+                "checkpoints": list(self.checkpoints),
+                **self.settings,
+            },
+            indent=2,
+        )
+
+    def _buffer(self, obs_dim: int, act_dim: int, update_every: int) -> Any:
+        from gymnasium import spaces
+
+        from lcer.buffers.lcer import LCERReplayBuffer
+        from lcer.buffers.nmer import NMERReplayBuffer
+        from lcer.presets import env_preset
+        from lcer.termination import never_terminates
+
+        family, kwargs = COMPUTE_TIME_METHODS[self.agent]
+        preset = env_preset(self.env)
+        extra = (
+            {"n_clusters": preset["n_clusters"]}
+            if family == "lcer"
+            else {"n_neighbors": preset["n_neighbors"]}
+        )
+        cls = LCERReplayBuffer if family == "lcer" else NMERReplayBuffer
+        return cls(
+            self.steps,
+            spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32),
+            spaces.Box(-1.0, 1.0, shape=(act_dim,), dtype=np.float32),
+            device="cpu",
+            termination_fn=never_terminates,
+            update_every=update_every,
+            seed=self.seed,
+            **extra,
+            **kwargs,
+        )
+
+
+def random_stream(env_id: str, steps: int, seed: int) -> tuple[np.ndarray, ...]:
+    """(obs, actions, next_obs, episode length) of a seeded uniform-random policy."""
+    from lcer.envs import is_goal_conditioned, make_env
+
+    env = make_env(env_id)
+    goal = is_goal_conditioned(env)
+    env.action_space.seed(seed)
+
+    def flat(o: Any) -> np.ndarray:
+        return np.concatenate([o["observation"], o["desired_goal"]]) if goal else o
+
+    obs, _ = env.reset(seed=seed)
+    rows = []
+    for _ in range(steps):
+        action = env.action_space.sample()
+        nxt, _, terminated, truncated, _ = env.step(action)
+        rows.append((flat(obs), action, flat(nxt)))
+        obs = env.reset()[0] if terminated or truncated else nxt
+    length = env.spec.max_episode_steps or 1000
+    env.close()
+    o, a, n = (np.asarray(x, dtype=np.float32) for x in zip(*rows, strict=True))
+    return o, a, n, int(length)

@@ -1,0 +1,82 @@
+"""The same jobs as Ray tasks on an existing Ray cluster (one task per run).
+
+Every node needs lcer installed and ``out`` on a filesystem all nodes share; the run
+directories are the ones the local pool writes, so ``lcer report`` reads either. Each task
+declares its CPUs (and GPUs) to Ray's scheduler and sizes its thread pools to them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable
+from pathlib import Path
+
+from lcer.experiments.jobs import Job, Rows
+from lcer.experiments.runner import THREAD_VARIABLES, Outcome, execute, limit_threads
+
+
+def _task(job: Job, out: str, n_threads: int) -> tuple[Rows, str | None]:
+    limit_threads(n_threads)
+    return execute(job, out)
+
+
+def run_jobs_ray(
+    jobs: list[Job],
+    out: str | Path,
+    *,
+    address: str | None = None,
+    cpus_per_run: int = 1,
+    gpus_per_run: float = 0,
+    on_done: Callable[[Outcome], None] | None = None,
+) -> list[Outcome]:
+    """Submit every unfinished job to the cluster at ``address`` (default: ``RAY_ADDRESS``,
+    else a cluster started on this machine with ``ray start --head``)."""
+    try:
+        import ray
+    except ImportError:
+        raise ValueError("--backend ray needs Ray: pip install 'lcer[ray]'") from None
+    if cpus_per_run < 1:
+        raise ValueError(f"cpus_per_run must be at least 1, got {cpus_per_run}")
+    out = str(Path(out).resolve())
+    env_vars = {name: str(cpus_per_run) for name in THREAD_VARIABLES}
+    target = address or os.environ.get("RAY_ADDRESS") or "auto"
+    try:
+        ray.init(
+            address=target,
+            runtime_env={"env_vars": env_vars},
+            ignore_reinit_error=True,
+            log_to_driver=False,
+        )
+    except ConnectionError as exc:
+        raise ValueError(
+            f"no Ray cluster at {target!r} ({exc}); start one with `ray start --head` or "
+            "give --address HOST:PORT"
+        ) from None
+    remote = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_retries=0)(_task)
+    outcomes: dict[int, Outcome] = {}
+    pending = {}
+    for i, job in enumerate(jobs):
+        if job.is_finished(out):
+            outcomes[i] = Outcome(job, job.run(out), skipped=True)
+            if on_done is not None:
+                on_done(outcomes[i])
+        else:
+            pending[remote.remote(job, out, cpus_per_run)] = i
+    try:
+        while pending:
+            ready, _ = ray.wait(list(pending), num_returns=1)
+            i = pending.pop(ready[0])
+            try:
+                rows, error = ray.get(ready[0])
+            except Exception as exc:
+                rows, error = [], f"ray task failed: {type(exc).__name__}: {exc}"
+            outcomes[i] = Outcome(jobs[i], rows, error)
+            if on_done is not None:
+                on_done(outcomes[i])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        ray.shutdown()
+    return [outcomes[i] for i in sorted(outcomes)]

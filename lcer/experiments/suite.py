@@ -1,0 +1,262 @@
+"""Experiment suites as data: envs x agents x seeds at a scale, one run directory per run.
+
+A suite is a TOML file (the thesis' tables ship in ``lcer/suites/``)::
+
+    name = "locomotion-ip"
+    table = "5.3"                      # the thesis table it reproduces (optional)
+    kind = "training"                  # or "compute-time" (Table 5.11)
+    envs = ["InvertedPendulum-v5"]
+    agents = ["sac", "lcer-rm"]
+    seeds = [0, 1, 2]
+    settings = { framework = "sbx" }   # RunConfig keys for every run (optional)
+
+    [scale.thesis]                     # one table per scale: steps, checkpoints, settings
+    steps = 15_000
+    checkpoints = [5_000, 10_000, 15_000]
+
+Every key is checked; a bad one is a ``ValueError`` that names the file and the key.
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from lcer.experiments.jobs import COMPUTE_TIME_METHODS, ComputeTimeJob, Job, TrainJob
+
+KINDS = ("training", "compute-time")
+TOP_KEYS = {"name", "table", "kind", "envs", "agents", "seeds", "settings", "scale"}
+SCALE_KEYS = {"steps", "checkpoints", "settings", "agents"}
+SUITE_FILE = "suite.json"
+
+
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    envs: list[str]
+    agents: list[str]
+    seeds: list[int]
+    scales: dict[str, dict[str, Any]]
+    kind: str = "training"
+    table: str = ""
+    settings: dict[str, Any] = field(default_factory=dict)
+    source: str = ""
+
+    def scale(self, scale: str) -> dict[str, Any]:
+        if scale not in self.scales:
+            raise ValueError(
+                f"suite {self.name!r} has no scale {scale!r}; it has {', '.join(self.scales)}"
+            )
+        return self.scales[scale]
+
+    def jobs(self, scale: str) -> list[Job]:
+        """One job per (env, agent, seed), slowest agents first so the pool ends together."""
+        chosen = self.scale(scale)
+        steps, checkpoints = chosen["steps"], chosen["checkpoints"]
+        settings = {**self.settings, **chosen.get("settings", {})}
+        agents = chosen.get("agents", self.agents)
+        jobs: list[Job] = []
+        for env in self.envs:
+            for agent in agents:
+                for seed in self.seeds:
+                    if self.kind == "compute-time":
+                        jobs.append(
+                            ComputeTimeJob(env, agent, seed, steps, tuple(checkpoints), settings)
+                        )
+                    else:
+                        jobs.append(
+                            TrainJob(
+                                env, agent, seed, {**settings, "steps": steps}, tuple(checkpoints)
+                            )
+                        )
+        jobs.sort(key=lambda job: job.agent in ("sac", "her-sac"))
+        return jobs
+
+    def check(self, scale: str) -> None:
+        """Resolve every run's configuration now, so a bad suite fails before any run."""
+        for job in self.jobs(scale):
+            job.check()
+
+    def to_json(self, scale: str) -> str:
+        return json.dumps(
+            {
+                "name": self.name,
+                "kind": self.kind,
+                "table": self.table,
+                "scale": scale,
+                "envs": self.envs,
+                "agents": self.scale(scale).get("agents", self.agents),
+                "seeds": self.seeds,
+                "steps": self.scale(scale)["steps"],
+                "checkpoints": self.scale(scale)["checkpoints"],
+                "source": self.source,
+            },
+            indent=2,
+        )
+
+
+def builtin_suites() -> list[str]:
+    folder = resources.files("lcer") / "suites"
+    return sorted(
+        p.name.removesuffix(".toml") for p in folder.iterdir() if p.name.endswith(".toml")
+    )
+
+
+def load_suite(name_or_file: str | Path) -> Suite:
+    """A shipped suite by name (``locomotion-ip``) or a user's TOML file."""
+    path = Path(name_or_file)
+    if path.suffix == ".toml" or path.exists():
+        if not path.is_file():
+            raise ValueError(f"suite file {str(path)!r} does not exist")
+        text, source = path.read_text(encoding="utf-8"), str(path)
+    else:
+        shipped = resources.files("lcer") / "suites" / f"{name_or_file}.toml"
+        if not shipped.is_file():
+            raise ValueError(
+                f"unknown suite {str(name_or_file)!r}; built-in suites: "
+                f"{', '.join(builtin_suites())} (or give a .toml file)"
+            )
+        text, source = shipped.read_text(encoding="utf-8"), f"lcer/suites/{name_or_file}.toml"
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"suite file {source!r} is not valid TOML: {exc}") from None
+    return parse_suite(data, source)
+
+
+def parse_suite(data: dict[str, Any], source: str) -> Suite:
+    where = f"suite {source!r}"
+    unknown = sorted(set(data) - TOP_KEYS)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    for key in ("name", "envs", "agents", "seeds", "scale"):
+        if key not in data:
+            raise ValueError(f"{where}: missing key {key!r}")
+    name = _typed(data, "name", str, where)
+    kind = _typed(data, "kind", str, where, default="training")
+    if kind not in KINDS:
+        raise ValueError(f"{where}: kind must be one of {KINDS}, got {kind!r}")
+    envs = _list_of(data, "envs", str, where)
+    agents = _list_of(data, "agents", str, where)
+    seeds = _list_of(data, "seeds", int, where)
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{where}: seeds repeat: {seeds}")
+    if kind == "compute-time":
+        bad = [a for a in agents if a not in COMPUTE_TIME_METHODS]
+        if bad:
+            raise ValueError(
+                f"{where}: agents {bad} are not compute-time methods "
+                f"({', '.join(COMPUTE_TIME_METHODS)})"
+            )
+    settings = _typed(data, "settings", dict, where, default={})
+    scales = _typed(data, "scale", dict, where)
+    if not scales:
+        raise ValueError(f"{where}: 'scale' needs at least one table, e.g. [scale.quick]")
+    parsed = {
+        scale: _parse_scale(body, f"{where}, scale.{scale}") for scale, body in scales.items()
+    }
+    return Suite(
+        name=name,
+        envs=envs,
+        agents=agents,
+        seeds=seeds,
+        scales=parsed,
+        kind=kind,
+        table=str(data.get("table", "")),
+        settings=settings,
+        source=source,
+    )
+
+
+def _parse_scale(body: Any, where: str) -> dict[str, Any]:
+    if not isinstance(body, dict):
+        raise ValueError(f"{where}: must be a table with steps and checkpoints")
+    unknown = sorted(set(body) - SCALE_KEYS)
+    if unknown:
+        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}")
+    steps = _typed(body, "steps", int, where)
+    checkpoints = _list_of(body, "checkpoints", int, where)
+    if steps < 1 or any(c < 1 or c > steps for c in checkpoints):
+        raise ValueError(f"{where}: checkpoints {checkpoints} must lie in 1..steps ({steps})")
+    if checkpoints != sorted(set(checkpoints)):
+        raise ValueError(f"{where}: checkpoints must increase strictly, got {checkpoints}")
+    parsed: dict[str, Any] = {"steps": steps, "checkpoints": checkpoints}
+    if "settings" in body:
+        parsed["settings"] = _typed(body, "settings", dict, where)
+    if "agents" in body:
+        parsed["agents"] = _list_of(body, "agents", str, where)
+    return parsed
+
+
+def _typed(data: dict[str, Any], key: str, kind: type, where: str, **default: Any) -> Any:
+    if key not in data:
+        if "default" in default:
+            return default["default"]
+        raise ValueError(f"{where}: missing key {key!r}")
+    value = data[key]
+    if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+        raise ValueError(f"{where}: {key!r} must be a {kind.__name__}, got {value!r}")
+    return value
+
+
+def _list_of(data: dict[str, Any], key: str, kind: type, where: str) -> list[Any]:
+    value = _typed(data, key, list, where)
+    if not value or not all(isinstance(v, kind) and not isinstance(v, bool) for v in value):
+        raise ValueError(f"{where}: {key!r} must be a non-empty list of {kind.__name__}")
+    return list(value)
+
+
+def run_suite(
+    suite: str | Path | Suite,
+    *,
+    scale: str = "quick",
+    out: str | Path | None = None,
+    workers: int | None = None,
+    backend: str = "local",
+    address: str | None = None,
+    cpus_per_run: int = 1,
+    gpus_per_run: float = 0,
+    log: Any = None,
+) -> list[Any]:
+    """Run every job of ``suite`` at ``scale`` into ``out`` (default ``results/NAME-SCALE``);
+    the ``Outcome`` of each. Configurations are checked before the first run starts."""
+    from lcer.experiments.runner import run_jobs
+
+    suite = suite if isinstance(suite, Suite) else load_suite(suite)
+    if backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    suite.check(scale)
+    out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
+    out.mkdir(parents=True, exist_ok=True)
+    recorded = out / SUITE_FILE
+    described = suite.to_json(scale)
+    if recorded.is_file() and json.loads(recorded.read_text()) != json.loads(described):
+        raise ValueError(
+            f"{str(out)!r} holds another suite or scale ({recorded}); choose another --out"
+        )
+    recorded.write_text(described + "\n", encoding="utf-8")
+    jobs = suite.jobs(scale)
+    say = log or (lambda line: None)
+    say(f"suite {suite.name} ({scale}): {len(jobs)} runs into {out}")
+
+    def done(outcome: Any) -> None:
+        state = "reused" if outcome.skipped else ("done" if outcome.ok else "FAILED")
+        last = outcome.rows[-1] if outcome.rows else {}
+        say(f"  {state:6s} {outcome.job.name} (last step {int(last.get('timesteps', 0))})")
+
+    if backend == "ray":
+        from lcer.experiments.ray_backend import run_jobs_ray
+
+        return run_jobs_ray(
+            jobs,
+            out,
+            address=address,
+            cpus_per_run=cpus_per_run,
+            gpus_per_run=gpus_per_run,
+            on_done=done,
+        )
+    return run_jobs(jobs, out, workers=workers, on_done=done)

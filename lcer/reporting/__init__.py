@@ -1,0 +1,1 @@
+"""Thesis-style tables and figures from run directories (``lcer report``)."""

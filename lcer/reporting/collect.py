@@ -1,0 +1,61 @@
+"""Read a folder of run directories (training and compute-time) into plain records."""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from lcer.rundir import RunDirectory
+
+Rows = list[dict[str, float]]
+
+
+@dataclass
+class RunRecord:
+    env: str
+    agent: str
+    seed: int
+    kind: str  # "training" or "compute-time"
+    rows: Rows
+    path: Path
+
+    @property
+    def metric(self) -> str:
+        """'success' (%) where the env reports ``is_success``, else 'return'."""
+        rates = [row.get("eval_success_rate", math.nan) for row in self.rows]
+        return "success" if any(r == r for r in rates) else "return"
+
+    def value(self, row: dict[str, float]) -> float:
+        if self.kind == "compute-time":
+            return float(row["cluster_update_time_s"])
+        if self.metric == "success":
+            return 100.0 * float(row["eval_success_rate"])
+        return float(row["eval_mean"])
+
+    def at(self, timesteps: int) -> float | None:
+        for row in self.rows:
+            if int(row["timesteps"]) == timesteps:
+                return self.value(row)
+        return None
+
+
+def collect_runs(folder: str | Path) -> list[RunRecord]:
+    """Every run directory below ``folder`` (checkpoints are not searched)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise ValueError(f"{str(folder)!r} is not a folder of run directories")
+    records = []
+    for marker in sorted([*folder.rglob("config.json"), *folder.rglob("compute_time.json")]):
+        path = marker.parent
+        if "checkpoints" in path.parts[len(folder.parts) :]:
+            continue
+        meta = json.loads(marker.read_text(encoding="utf-8"))
+        kind = "compute-time" if marker.name == "compute_time.json" else "training"
+        rows = RunDirectory(path).read_progress()
+        if rows:
+            records.append(
+                RunRecord(meta["env"], meta["agent"], int(meta["seed"]), kind, rows, path)
+            )
+    return records

@@ -1,0 +1,81 @@
+"""Learning curves like the thesis' Figures 5.2 / 5.4 (mean line, IQR band, EMA 0.75) and
+the computation-time figure (Figure 5.5), as PNG and SVG."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lcer.reporting.collect import RunRecord
+from lcer.reporting.stats import SMOOTHING, band, ema
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def learning_curves(
+    records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
+) -> list[Path]:
+    """One panel per env; per agent the mean over seeds of the EMA-smoothed curves and the
+    band between their 25th and 75th percentiles (steps every seed reached)."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        mine = [r for r in records if r.env == env]
+        for agent in agents:
+            runs = [r for r in mine if r.agent == agent]
+            if not runs:
+                continue
+            steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
+            curves = [ema([r.at(s) for s in steps], SMOOTHING) for r in runs]
+            mean, q25, q75 = band(curves)
+            (line,) = ax.plot(steps, mean, label=agent)
+            ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)
+        metric = mine[0].metric if mine else "return"
+        ax.set_title(env)
+        ax.set_xlabel("timesteps")
+        ax.set_ylabel("success rate %" if metric == "success" else "evaluation return")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, out, stem)
+
+
+def compute_time_figure(
+    records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
+) -> list[Path]:
+    """Cumulative update time per method over timesteps (median over seeds), log scale."""
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
+    for ax, env in zip(axes[0], envs, strict=True):
+        for agent in agents:
+            runs = [r for r in records if r.env == env and r.agent == agent]
+            if not runs:
+                continue
+            steps = sorted({int(x["timesteps"]) for r in runs for x in r.rows})
+            median = [np.median([v for r in runs if (v := r.at(s)) is not None]) for s in steps]
+            ax.plot(steps, median, marker="o", label=agent)
+        ax.set_title(env)
+        ax.set_xlabel("timesteps")
+        ax.set_ylabel("cumulative update time [s]")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    return _save(fig, out, stem)
+
+
+def _save(fig, out: Path, stem: str) -> list[Path]:
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{stem}.png", out / f"{stem}.svg"]
+    for path in paths:
+        fig.savefig(path, dpi=120)
+    fig.clf()
+    return paths

@@ -1,0 +1,114 @@
+"""``lcer report DIR``: the thesis' tables (Markdown + CSV), figures and a ``report.md``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from lcer.experiments.suite import SUITE_FILE
+from lcer.reporting.collect import RunRecord, collect_runs
+from lcer.reporting.figures import compute_time_figure, learning_curves
+from lcer.reporting.stats import SMOOTHING
+from lcer.reporting.tables import Table, build_table, tables_csv
+from lcer.reporting.thesis import THESIS_ENV, thesis_checkpoints, thesis_value
+
+VERSION_NOTE = (
+    "The thesis ran gym's MuJoCo v2 tasks (mujoco-py), FetchReach-v1 and the PyBullet "
+    "ShadowHand-Gym tasks; these runs use gymnasium's v5 tasks (the maintained MuJoCo "
+    "bindings; v5 fixes v2's model and reward details, e.g. Hopper's and Walker2d's "
+    "contact and healthy ranges) and gymnasium-robotics' MuJoCo Fetch and Hand tasks, whose "
+    "goals and dynamics differ from ShadowHand-Gym's. The thesis' numbers show the expected "
+    "shape of each comparison, not exact targets."
+)
+
+
+def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
+    """Write ``report.md``, ``tables.md``, ``tables.csv`` and figures; the report's path."""
+    folder = Path(folder)
+    records = collect_runs(folder)
+    if not records:
+        raise ValueError(f"{str(folder)!r} holds no run directories with progress rows")
+    out = Path(out) if out is not None else folder / "report"
+    suite = _suite_info(folder)
+    table_id = suite.get("table", "")
+    envs = suite.get("envs") or sorted({r.env for r in records})
+    agents = suite.get("agents") or sorted({r.agent for r in records})
+    checkpoints = suite.get("checkpoints") or sorted(
+        {int(r.rows[-1]["timesteps"]) for r in records}
+    )
+    tables = [build_table(records, env, checkpoints, agents, table_id) for env in envs]
+    compute = any(r.kind == "compute-time" for r in records)
+    figure = (compute_time_figure if compute else learning_curves)(
+        records, envs, agents, out, "compute_time" if compute else "learning_curves"
+    )
+    markdown_tables = "\n\n".join(t.markdown() for t in tables)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tables.md").write_text(markdown_tables + "\n", encoding="utf-8")
+    (out / "tables.csv").write_text(tables_csv(tables), encoding="utf-8")
+    report = out / "report.md"
+    report.write_text(
+        _report_text(records, suite, tables, figure[0].name, compute, table_id), encoding="utf-8"
+    )
+    return report
+
+
+def _suite_info(folder: Path) -> dict:
+    path = folder / SUITE_FILE
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+
+
+def _report_text(
+    records: list[RunRecord],
+    suite: dict,
+    tables: list[Table],
+    figure: str,
+    compute: bool,
+    table_id: str,
+) -> str:
+    title = suite.get("name", "runs")
+    seeds = sorted({r.seed for r in records})
+    lines = [f"# Report: {title}" + (f" ({suite['scale']} scale)" if "scale" in suite else "")]
+    lines += ["", f"{len(records)} runs; seeds {seeds}."]
+    if table_id:
+        lines.append(f"Reproduces thesis Table {table_id}.")
+    if compute:
+        lines += [
+            "",
+            "Cumulative time of the cluster (neighbourhood) update, mean over seeds, at each "
+            "checkpoint; the thesis' Table 5.11 values alongside (its GPU k-Means and "
+            "mini-batch k-Means accel rows are matched to our `lcer-rm` and `lcer-cc`, which "
+            "run on the CPU).",
+        ]
+    else:
+        lines += [
+            "",
+            "μ: mean over seeds of each seed's evaluation (10 deterministic episodes: the mean "
+            "return, or the success rate at episode end for goal tasks); IQR: q75 - q25 over "
+            "seeds. The figure smooths each seed's curve with an exponential moving average "
+            f"({SMOOTHING}) and draws the mean and the band between q25 and q75 over seeds.",
+        ]
+    lines += ["", f"![figure]({figure})", ""]
+    for table in tables:
+        lines += [table.markdown(), ""]
+        if table_id:
+            lines += _thesis_only(table, table_id)
+    lines += ["## Versions", "", VERSION_NOTE, ""]
+    return "\n".join(lines)
+
+
+def _thesis_only(table: Table, table_id: str) -> list[str]:
+    """The thesis' full row for each agent, at its own checkpoints (a quick scale stops
+    earlier, so most of these cells have no counterpart above)."""
+    steps = thesis_checkpoints(table_id, table.env)
+    if not steps:
+        return []
+    name = THESIS_ENV.get(table.env, table.env)
+    head = "| agent | " + " | ".join(f"{s / 1000:g}k μ (IQR)" for s in steps) + " |"
+    lines = [f"Thesis Table {table_id}, {name}:", "", head, "|" + "---|" * (len(steps) + 1)]
+    for agent in table.agents:
+        cells = [thesis_value(table_id, table.env, agent, s) for s in steps]
+        if all(m != m for m, _ in cells):
+            continue
+        text = [f"{m:g}" + (f" ({q:g})" if q is not None else "") for m, q in cells]
+        lines.append(f"| {agent} | " + " | ".join(text) + " |")
+    return [*lines, ""]

@@ -1,0 +1,116 @@
+"""The thesis' table layout: per env and agent, μ and IQR over seeds at each checkpoint,
+with the thesis' value of the same cell alongside."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+
+from lcer.reporting.collect import RunRecord
+from lcer.reporting.stats import mean_iqr
+from lcer.reporting.thesis import thesis_value
+
+
+@dataclass
+class Cell:
+    mean: float
+    iqr: float
+    seeds: int
+    thesis_mean: float
+    thesis_iqr: float | None
+
+
+@dataclass
+class Table:
+    env: str
+    metric: str  # "return", "success" (%) or "seconds"
+    checkpoints: list[int]
+    agents: list[str]
+    cells: dict[tuple[str, int], Cell]
+    thesis_table: str
+
+    def markdown(self) -> str:
+        unit = {"success": "success rate %", "return": "return", "seconds": "cumulative s"}
+        head = ["agent"]
+        for step in self.checkpoints:
+            head += [f"{_k(step)} μ", f"{_k(step)} IQR", f"{_k(step)} thesis μ"]
+        lines = [
+            f"**{self.env}** ({unit[self.metric]}; thesis Table {self.thesis_table or '-'})",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "---|" * len(head),
+        ]
+        for agent in self.agents:
+            row = [agent]
+            for step in self.checkpoints:
+                cell = self.cells.get((agent, step))
+                if cell is None:
+                    row += ["-", "-", "-"]
+                    continue
+                row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
+                row.append(_fmt(cell.thesis_mean, self.metric))
+            lines.append("| " + " | ".join(row) + " |")
+        return "\n".join(lines)
+
+    def csv_rows(self) -> list[dict[str, object]]:
+        return [
+            {
+                "env": self.env,
+                "agent": agent,
+                "timesteps": step,
+                "metric": self.metric,
+                "mean": cell.mean,
+                "iqr": cell.iqr,
+                "seeds": cell.seeds,
+                "thesis_table": self.thesis_table,
+                "thesis_mean": "" if math.isnan(cell.thesis_mean) else cell.thesis_mean,
+                "thesis_iqr": "" if cell.thesis_iqr is None else cell.thesis_iqr,
+            }
+            for (agent, step), cell in self.cells.items()
+        ]
+
+
+def build_table(
+    records: list[RunRecord], env: str, checkpoints: list[int], agents: list[str], table: str
+) -> Table:
+    """μ and IQR over the seeds that reached each checkpoint (compute-time: the median's
+    place is taken by the mean, as the table reports cumulative seconds)."""
+    mine = [r for r in records if r.env == env]
+    metric = "seconds" if mine and mine[0].kind == "compute-time" else _metric(mine)
+    cells = {}
+    for agent in agents:
+        for step in checkpoints:
+            values = [v for r in mine if r.agent == agent and (v := r.at(step)) is not None]
+            if not values:
+                continue
+            mean, iqr = mean_iqr(values)
+            thesis_mean, thesis_iqr = thesis_value(table, env, agent, step)
+            cells[(agent, step)] = Cell(mean, iqr, len(values), thesis_mean, thesis_iqr)
+    return Table(env, metric, checkpoints, agents, cells, table)
+
+
+def tables_csv(tables: list[Table]) -> str:
+    buffer = io.StringIO()
+    fields = ["env", "agent", "timesteps", "metric", "mean", "iqr", "seeds"]
+    fields += ["thesis_table", "thesis_mean", "thesis_iqr"]
+    writer = csv.DictWriter(buffer, fieldnames=fields)
+    writer.writeheader()
+    for table in tables:
+        writer.writerows(table.csv_rows())
+    return buffer.getvalue()
+
+
+def _metric(records: list[RunRecord]) -> str:
+    return "success" if any(r.metric == "success" for r in records) else "return"
+
+
+def _fmt(value: float, metric: str) -> str:
+    if value != value:
+        return "-"
+    return f"{value:.2f}" if metric == "seconds" else f"{value:.0f}"
+
+
+def _k(step: int) -> str:
+    return f"{step / 1000:g}k"

@@ -1,0 +1,94 @@
+"""``lcer report`` on synthetic run directories: its statistics equal a hand computation."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from lcer.cli import main
+from lcer.reporting.stats import band, ema, mean_iqr
+from lcer.rundir import RunDirectory
+
+# per (agent, seed): eval_mean at 1000, 2000, 3000, 4000, 5000 steps
+CURVES = {
+    ("lcer-rm", 0): [10, 100, 300, 600, 900],
+    ("lcer-rm", 1): [20, 200, 400, 800, 1000],
+    ("lcer-rm", 2): [30, 150, 500, 700, 400],
+    ("sac", 0): [5, 10, 20, 40, 80],
+    ("sac", 1): [15, 30, 20, 60, 120],
+    ("sac", 2): [10, 20, 50, 70, 100],
+}
+
+
+def write_runs(folder, suite=True):
+    for (agent, seed), values in CURVES.items():
+        path = folder / f"InvertedPendulum-v5_{agent}_s{seed}"
+        path.mkdir(parents=True)
+        meta = {"env": "InvertedPendulum-v5", "agent": agent, "seed": seed}
+        (path / "config.json").write_text(json.dumps(meta))
+        run = RunDirectory(path)
+        for i, value in enumerate(values):
+            run.append_progress({"timesteps": 1000 * (i + 1), "eval_mean": value})
+    if suite:
+        info = {
+            "name": "locomotion-ip",
+            "scale": "quick",
+            "table": "5.3",
+            "envs": ["InvertedPendulum-v5"],
+            "agents": ["sac", "lcer-rm"],
+            "checkpoints": [5000],
+        }
+        (folder / "suite.json").write_text(json.dumps(info))
+
+
+def test_statistics_by_hand():
+    assert mean_iqr([100, 200, 400]) == pytest.approx((700 / 3, 300 - 150))
+    assert mean_iqr([900, 1000, 400]) == pytest.approx((2300 / 3, 950 - 650))
+    np.testing.assert_allclose(ema([0, 100, 100]), [0, 25, 43.75])
+    np.testing.assert_allclose(ema([4, 8], weight=0.5), [4, 6])
+    mean, q25, q75 = band([[0, 4], [2, 8], [4, 6]])
+    np.testing.assert_allclose(mean, [2, 6])
+    np.testing.assert_allclose(q25, [1, 5])
+    np.testing.assert_allclose(q75, [3, 7])
+    with pytest.raises(ValueError, match="smoothing weight"):
+        ema([1.0], weight=1.0)
+
+
+def test_report_tables_match_a_hand_computation(tmp_path, capsys):
+    write_runs(tmp_path)
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    rows = list(csv.DictReader((tmp_path / "rep" / "tables.csv").open()))
+    cells = {(r["agent"], int(r["timesteps"])): r for r in rows}
+    assert set(cells) == {("sac", 5000), ("lcer-rm", 5000)}
+    rm, sac = cells[("lcer-rm", 5000)], cells[("sac", 5000)]
+    # lcer-rm at 5k: 900, 1000, 400 -> mean 766.67; q25 650, q75 950
+    assert float(rm["mean"]) == pytest.approx(2300 / 3)
+    assert float(rm["iqr"]) == pytest.approx(300)
+    # sac at 5k: 80, 120, 100 -> mean 100; q25 90, q75 110
+    assert (float(sac["mean"]), float(sac["iqr"])) == pytest.approx((100, 20))
+    assert rm["seeds"] == "3" and rm["metric"] == "return"
+    # the thesis' own cells of Table 5.3 at 5k sit alongside
+    assert (float(rm["thesis_mean"]), float(rm["thesis_iqr"])) == (903, 71)
+    assert (float(sac["thesis_mean"]), float(sac["thesis_iqr"])) == (92, 12)
+    report = (tmp_path / "rep" / "report.md").read_text()
+    assert "| lcer-rm | 767 | 300 | 903 |" in report
+    assert "| sac | 92 (12) | 77 (14) | 948 (27) |" in report  # the thesis' full row
+    assert "v5" in report and "v2" in report
+    for name in ("learning_curves.png", "learning_curves.svg"):
+        assert (tmp_path / "rep" / name).stat().st_size > 1000
+    assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_folder_without_suite_file_reports_every_run_at_its_last_step(tmp_path):
+    write_runs(tmp_path, suite=False)
+    main(["report", str(tmp_path)])
+    text = (tmp_path / "report" / "tables.md").read_text()
+    assert "| lcer-rm | 767 | 300 | - |" in text  # no thesis table named: no thesis column
+
+
+def test_report_of_an_empty_folder_is_an_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["report", str(tmp_path)])
+    assert exit_info.value.code == 2
+    assert "holds no run directories" in capsys.readouterr().err

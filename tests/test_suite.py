@@ -1,0 +1,224 @@
+"""Suites end to end (local pool and Ray), resumption after an interrupt, bad suite files,
+and the shipped thesis suites."""
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from lcer.experiments.jobs import ComputeTimeJob
+from lcer.experiments.suite import builtin_suites, load_suite, run_suite
+from lcer.reporting.thesis import thesis_cells, thesis_checkpoints
+
+TINY = """
+name = "tiny"
+table = "5.3"
+envs = ["InvertedPendulum-v5"]
+agents = ["sac", "lcer-rm"]
+seeds = [0, 1]
+settings = {{ framework = "sb3", learning_starts = 100, eval_every = 100, eval_episodes = 2, \
+net_arch = [16, 16], batch_size = 16, n_clusters = 8 }}
+
+[scale.quick]
+steps = {steps}
+checkpoints = [200, {steps}]
+"""
+LCER = [sys.executable, "-m", "lcer"]
+
+
+def tiny_suite(tmp_path: Path, steps: int = 300) -> Path:
+    path = tmp_path / "tiny.toml"
+    path.write_text(TINY.format(steps=steps))
+    return path
+
+
+def stamps(out: Path) -> dict[str, int]:
+    return {p.parent.name: p.stat().st_mtime_ns for p in sorted(out.glob("*/progress.csv"))}
+
+
+def test_tiny_suite_runs_locally_and_a_rerun_skips_every_run(tmp_path):
+    out = tmp_path / "out"
+    outcomes = run_suite(tiny_suite(tmp_path), out=out, workers=2)
+    assert [o.ok for o in outcomes] == [True] * 4
+    assert sorted(o.job.name for o in outcomes) == sorted(
+        f"InvertedPendulum-v5_{a}_s{s}" for a in ("sac", "lcer-rm") for s in (0, 1)
+    )
+    assert all([r["timesteps"] for r in o.rows] == [100, 200, 300] for o in outcomes)
+    before = stamps(out)
+    again = run_suite(tiny_suite(tmp_path), out=out, workers=2)
+    assert all(o.skipped for o in again)
+    assert stamps(out) == before
+    with pytest.raises(ValueError, match="holds another suite or scale"):
+        run_suite(tiny_suite(tmp_path, steps=400), out=out)
+
+
+def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):
+    suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
+    command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
+    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL)
+    deadline = time.monotonic() + 240
+    while not list(out.glob("*/state.json")):  # the first run has finished
+        assert time.monotonic() < deadline and process.poll() is None
+        time.sleep(0.5)
+    os.killpg(process.pid, signal.SIGINT)  # Ctrl-C reaches the pool's workers too
+    assert process.wait(timeout=60) == 130
+    finished = {p.parent.name for p in out.glob("*/state.json")}
+    assert 1 <= len(finished) < 4
+    first = {name: stamp for name, stamp in stamps(out).items() if name in finished}
+    rerun = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "4 of 4 runs finished" in rerun.stdout
+    assert {name: stamps(out)[name] for name in finished} == first  # untouched
+    for progress in out.glob("*/progress.csv"):
+        steps = [int(line.split(",")[0]) for line in progress.read_text().splitlines()[1:]]
+        assert steps == [100, 200, 300, 400, 500, 600], progress
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_tiny_suite_on_a_local_ray_cluster(tmp_path):
+    pytest.importorskip("ray")
+    ray_bin = Path(sys.executable).with_name("ray")
+    port = _free_port()
+    temp = Path("/tmp") / f"ray_lcer_{os.getpid()}"  # short: Ray's socket paths are limited
+    start = [str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2"]
+    start += ["--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]
+    # Ray runs its workers at nice 15 by default; next to any busy process they would crawl
+    env = {**os.environ, "RAY_worker_niceness": "0"}
+    subprocess.run(start, check=True, capture_output=True, timeout=120, env=env)
+    try:
+        out = tmp_path / "ray_out"
+        command = [*LCER, "suite", "run", str(tiny_suite(tmp_path)), "--out", str(out)]
+        command += ["--backend", "ray", "--address", f"127.0.0.1:{port}"]
+        result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+        assert result.returncode == 0, result.stderr[-2000:]
+        assert "4 of 4 runs finished" in result.stdout
+        for progress in out.glob("*/progress.csv"):
+            assert [line.split(",")[0] for line in progress.read_text().splitlines()[1:]] == [
+                "100",
+                "200",
+                "300",
+            ]
+        assert len(list(out.glob("*/state.json"))) == 4
+    finally:
+        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, timeout=120)
+        shutil.rmtree(temp, ignore_errors=True)
+
+
+BAD_SUITES = [
+    (
+        "name = 'x'\nenvs = ['Hopper-v5']\nagents = ['sac']\nseeds = [0]\nsead = 1\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\n",
+        "unknown key\\(s\\) sead",
+    ),
+    (
+        "name = 'x'\nenvs = ['Hopper-v5']\nagents = ['sac']\nseeds = [0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\nstep = 3\n",
+        "scale.quick: unknown key",
+    ),
+    (
+        "name = 'x'\nagents = ['sac']\nseeds = [0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\n",
+        "missing key 'envs'",
+    ),
+    (
+        "name = 'x'\nenvs = 'Hopper-v5'\nagents = ['sac']\nseeds = [0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\n",
+        "'envs' must be a list",
+    ),
+    (
+        "name = 'x'\nenvs = ['Hopper-v5']\nagents = ['sac']\nseeds = [0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [20]\n",
+        "checkpoints \\[20\\] must lie in",
+    ),
+    (
+        "name = 'x'\nenvs = ['Hopper-v5']\nagents = ['sac']\nseeds = [0, 0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\n",
+        "seeds repeat",
+    ),
+    (
+        "name = 'x'\nkind = 'compute-time'\nenvs = ['Hopper-v5']\nagents = ['sac']\nseeds = [0]\n"
+        "[scale.quick]\nsteps = 10\ncheckpoints = [10]\n",
+        "not compute-time methods",
+    ),
+    ("name = 'x\n", "not valid TOML"),
+]
+
+
+@pytest.mark.parametrize(("text", "message"), BAD_SUITES)
+def test_a_malformed_suite_file_names_the_bad_key(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=message):
+        load_suite(path)
+
+
+def test_bad_suite_settings_fail_before_any_run_with_one_line(tmp_path):
+    path = tiny_suite(tmp_path)
+    path.write_text(path.read_text().replace('"lcer-rm"', '"lcer-xx"'))
+    result = subprocess.run(
+        [*LCER, "suite", "run", str(path), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.startswith("lcer suite: error:") and "lcer-xx" in result.stderr
+    assert not list((tmp_path / "o").glob("*/config.json"))
+    with pytest.raises(ValueError, match="unknown suite 'nope'"):
+        load_suite("nope")
+    path = tiny_suite(tmp_path)
+    path.write_text(path.read_text().replace("checkpoints = [200, 300]", "checkpoints = [250]"))
+    with pytest.raises(ValueError, match="not multiples of eval_every"):
+        load_suite(path).check("quick")
+
+
+def test_the_shipped_suites_follow_the_thesis_tables():
+    names = builtin_suites()
+    assert names == sorted(
+        [
+            "compute-time",
+            "locomotion-ant-walker",
+            "locomotion-halfcheetah",
+            "locomotion-hopper",
+            "locomotion-ip",
+            "robotics-block",
+            "robotics-fetch",
+            "robotics-hand",
+        ]
+    )
+    for name in names:
+        suite = load_suite(name)
+        assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
+        for env in suite.envs:
+            assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
+            thesis_agents = {k[2] for k in thesis_cells() if k[0] == suite.table}
+            assert set(suite.agents) <= thesis_agents, name
+        for scale in ("quick", "thesis"):
+            suite.check(scale)  # every run's configuration resolves
+
+
+def test_compute_time_job_times_a_fixed_update_schedule(tmp_path):
+    job = ComputeTimeJob(
+        "InvertedPendulum-v5", "lcer-cc", 0, 1000, (500, 1000), {"update_every": 250}
+    )
+    job.check()
+    rows = job.run(tmp_path)
+    assert [(r["timesteps"], r["cluster_updates"]) for r in rows] == [(500, 2), (1000, 4)]
+    assert 0 < rows[0]["cluster_update_time_s"] <= rows[1]["cluster_update_time_s"]
+    stamp = (tmp_path / job.name / "progress.csv").stat().st_mtime_ns
+    key = [(r["timesteps"], r["cluster_update_time_s"]) for r in rows]
+    assert [(r["timesteps"], r["cluster_update_time_s"]) for r in job.run(tmp_path)] == key
+    assert (tmp_path / job.name / "progress.csv").stat().st_mtime_ns == stamp
+    with pytest.raises(ValueError, match="unknown compute-time setting"):
+        ComputeTimeJob("Hopper-v5", "lcer-rm", 0, 10, (10,), {"updte_every": 1}).check()
