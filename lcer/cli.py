@@ -150,8 +150,11 @@ def _enjoy(args: argparse.Namespace) -> int:
 
 
 def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    import time
+
     from lcer.experiments.suite import builtin_suites, run_suite
 
+    start = time.perf_counter()
     if args.suite_command == "list":
         print("\n".join(builtin_suites()))
         return 0
@@ -173,7 +176,8 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     failed = [o for o in outcomes if not o.ok]
     for outcome in failed:
         print(f"FAILED {outcome.job.name}: {outcome.error}", file=sys.stderr)
-    print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs finished")
+    elapsed = time.perf_counter() - start
+    print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs finished ({elapsed:.0f} s)")
     return 1 if failed else 0
 
 

@@ -48,6 +48,9 @@ class RunConfig:
     n_clusters: int = _opt("LCER k-means clusters")
     alpha: float = _opt("LCER-CC noise weight")
     n_neighbors: int = _opt("NMER neighbours")
+    per_alpha: float = _opt("PER priority exponent alpha")
+    per_beta: float = _opt("PER importance-sampling exponent beta")
+    per_epsilon: float = _opt("PER priority eps added to |TD error|")
     n_sampled_goal: int = _opt("HER: relabeled goals per transition (strategy 'future')")
     her_gradient_steps: int = _opt("her-sac: gradient steps per episode (Table B.3's HER row)")
     normalize_observations: bool = _opt("standardize observations and goals (VecNormalize)")
@@ -158,12 +161,16 @@ def validate(config: RunConfig) -> None:
         )
     if not isinstance(config.n_sampled_goal, int) or config.n_sampled_goal < 0:
         raise ValueError(f"n_sampled_goal must be an integer >= 0, got {config.n_sampled_goal!r}")
-    for name in ("learning_rate", "tau", "ent_coef_init"):
+    for name in ("learning_rate", "tau", "ent_coef_init", "per_epsilon"):
         value = getattr(config, name)
         if not isinstance(value, int | float) or value <= 0:
             raise ValueError(f"{name} must be a positive number, got {value!r}")
     if not 0 < config.gamma <= 1:
         raise ValueError(f"gamma must lie in (0, 1], got {config.gamma!r}")
+    for name in ("per_alpha", "per_beta"):
+        value = getattr(config, name)
+        if not isinstance(value, int | float) or value < 0:
+            raise ValueError(f"{name} must be a number >= 0, got {value!r}")
     if config.alpha < 0:
         raise ValueError(f"alpha must be non-negative, got {config.alpha!r}")
     if config.learning_starts < 0:

@@ -14,13 +14,13 @@ from importlib import resources
 from typing import Any, Literal
 
 BufferKind = Literal[
-    "uniform", "lcer-rm", "lcer-cc", "nmer", "her", "her-lcer-rm", "her-lcer-cc", "her-nmer"
+    "uniform", "per", "lcer-rm", "lcer-cc", "nmer", "her", "her-lcer-rm", "her-lcer-cc", "her-nmer"
 ]
 TrainEvery = Literal["step", "episode"]
 
 MIXUP_AGENTS: tuple[str, ...] = ("lcer-rm", "lcer-cc", "nmer")
 AGENT_PATTERNS = (
-    "sac, sac-utd<N>, sac-nub<N>, lcer-rm, lcer-cc, nmer, "
+    "sac, sac-utd<N>, sac-nub<N>, per, per-utd<N>, lcer-rm, lcer-cc, nmer, "
     "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer"
 )
 
@@ -45,7 +45,7 @@ class AgentSpec:
 
     @property
     def mixup(self) -> bool:
-        return self.buffer not in ("uniform", "her")
+        return self.buffer not in ("uniform", "her", "per")
 
     @property
     def needs_termination(self) -> bool:
@@ -61,6 +61,13 @@ def parse_agent(name: str) -> AgentSpec:
         if key == "sac":
             return AgentSpec(key, "uniform", 1, "step")
         return AgentSpec(key, "her", None, "episode")  # Table B.3's HER row decides
+    if key == "per":
+        return AgentSpec(key, "per", 1, "step")
+    match = re.fullmatch(r"per-utd(\d+)", key)
+    if match:
+        if int(match.group(1)) < 1:
+            raise ValueError(f"agent {name!r}: the number of gradient steps must be at least 1")
+        return AgentSpec(key, "per", int(match.group(1)), "step")
     match = re.fullmatch(r"(her-)?sac-(utd|nub)(\d+)", key)
     if match and not (match.group(1) and match.group(2) == "utd"):
         steps = int(match.group(3))

@@ -148,11 +148,32 @@ def sac_class(framework: str) -> type:
     return SAC
 
 
+def agent_class(config: RunConfig) -> type:
+    """The run's SAC: the PER agents weight the critic loss and write priorities back."""
+    if config.agent_spec.buffer != "per":
+        return sac_class(config.framework)
+    if config.framework == "sbx":
+        from lcer.agents.per_sbx import PERSAC
+
+        return PERSAC
+    from lcer.agents.per_sb3 import TorchPERSAC
+
+    return TorchPERSAC
+
+
 def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str, Any]]:
     """The agent's replay buffer class and keyword arguments."""
     kind = config.agent_spec.buffer
     if kind == "uniform":
         return None, {}
+    if kind == "per":
+        from lcer.buffers.per import PrioritizedReplayBuffer
+
+        return PrioritizedReplayBuffer, {
+            "alpha": config.per_alpha,
+            "beta": config.per_beta,
+            "epsilon": config.per_epsilon,
+        }
     if kind == "her":
         from stable_baselines3 import HerReplayBuffer
 
@@ -192,7 +213,7 @@ def build_model(config: RunConfig, env: Any) -> Any:
     """SAC of the chosen framework with the resolved hyperparameters."""
     buffer_class, buffer_kwargs = buffer_arguments(config, env)
     train_freq = 1 if config.train_every == "step" else (1, "episode")
-    return sac_class(config.framework)(
+    return agent_class(config)(
         "MultiInputPolicy" if config.agent_spec.her else "MlpPolicy",
         env,
         learning_rate=config.learning_rate,
@@ -230,7 +251,7 @@ def run_training(
 def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: bool) -> TrainResult:
     from stable_baselines3.common.logger import configure
 
-    algorithm = sac_class(config.framework)
+    algorithm = agent_class(config)
     env = task_env(config)
     eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"

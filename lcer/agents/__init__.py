@@ -1,0 +1,1 @@
+"""SAC variants the baselines need (PER: importance-weighted critic, priority write-back)."""
