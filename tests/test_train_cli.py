@@ -46,6 +46,8 @@ def _train(tmp_path, agent, *extra, env="InvertedPendulum-v5", name=None):
         ("sac", []),
         ("sac-utd2", []),
         ("sac-nub20", []),
+        ("per", []),
+        ("per-utd2", ["--framework", "sb3"]),
         ("lcer-rm", MIXUP),
         ("lcer-cc", MIXUP),
         ("nmer", MIXUP),
@@ -58,8 +60,10 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
     assert rows[0]["gradient_steps"] == 0  # warm-up: random actions, no training
     assert rows[-1]["gradient_steps"] > 0
     config = run.config()
-    if agent == "sac-utd2":
+    if agent in ("sac-utd2", "per-utd2"):
         assert rows[-1]["gradient_steps"] == 2 * (300 - 100 - 1)
+    if agent.startswith("per"):  # priorities were written back; the policy plays
+        assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0
     if agent.startswith("lcer") or agent == "nmer":
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2

@@ -234,10 +234,13 @@ def run_suite(
     out.mkdir(parents=True, exist_ok=True)
     recorded = out / SUITE_FILE
     described = suite.to_json(scale)
-    if recorded.is_file() and json.loads(recorded.read_text()) != json.loads(described):
-        raise ValueError(
-            f"{str(out)!r} holds another suite or scale ({recorded}); choose another --out"
-        )
+    if recorded.is_file():
+        before, now = json.loads(recorded.read_text()), json.loads(described)
+        fixed = ("name", "kind", "scale", "steps", "checkpoints")
+        if any(before.get(key) != now[key] for key in fixed):
+            raise ValueError(
+                f"{str(out)!r} holds another suite or scale ({recorded}); choose another --out"
+            )  # more envs, agents or seeds only add runs: allowed
     recorded.write_text(described + "\n", encoding="utf-8")
     jobs = suite.jobs(scale)
     say = log or (lambda line: None)

@@ -1,0 +1,170 @@
+"""Prioritized Experience Replay: the sum tree, sampling frequencies, importance weights,
+priority write-back by the SBX and SB3 agents."""
+
+import gymnasium as gym
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium import spaces
+from scipy.stats import chisquare
+
+from lcer.buffers.per import PrioritizedReplayBuffer, SumTree
+from lcer.presets import parse_agent
+
+
+def filled_buffer(n=8, capacity=16, seed=0, **kwargs):
+    obs_space = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32)
+    act_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+    buffer = PrioritizedReplayBuffer(
+        capacity, obs_space, act_space, device="cpu", seed=seed, **kwargs
+    )
+    for i in range(n):
+        obs = np.full((1, 3), i, dtype=np.float32)
+        buffer.add(obs, obs + 1, np.zeros((1, 2)), np.array([float(i)]), np.array([False]), [{}])
+    return buffer
+
+
+def test_sum_tree_sums_minima_and_prefix_search():
+    rng = np.random.default_rng(0)
+    tree = SumTree(13)  # not a power of two
+    values = rng.random(13)
+    tree.update(np.arange(13), values)
+    assert tree.total == pytest.approx(values.sum())
+    assert tree.min == pytest.approx(values.min())
+    prefixes = rng.random(1000) * values.sum()
+    expected = np.searchsorted(np.cumsum(values), prefixes, side="right")
+    np.testing.assert_array_equal(tree.find(prefixes), expected)
+    tree.update(np.array([4, 4, 7]), np.array([5.0, 2.0, 0.0]))  # a repeat keeps the last value
+    values[4], values[7] = 2.0, 0.0
+    assert tree.total == pytest.approx(values.sum())
+    assert tree.min == 0.0
+    assert 7 not in tree.find(rng.random(2000) * values.sum())  # zero priority: never drawn
+    with pytest.raises(IndexError):
+        tree.update(np.array([13]), np.array([1.0]))
+    with pytest.raises(ValueError, match="non-negative"):
+        tree.update(np.array([0]), np.array([-1.0]))
+
+
+def test_sampling_frequencies_match_priorities():
+    buffer = filled_buffer(alpha=0.4)
+    td = np.array([0.1, 0.5, 1.0, 2.0, 4.0, 0.0, 3.0, 8.0])
+    buffer.update_priorities(np.arange(8), td)
+    counts = np.zeros(8)
+    for _ in range(200):
+        buffer.sample(256)
+        counts += np.bincount(buffer.last_indices, minlength=8)
+    priorities = (np.abs(td) + 1e-6) ** 0.4
+    expected = priorities / priorities.sum() * counts.sum()
+    assert chisquare(counts, expected).pvalue > 1e-3
+    # stratified draws: every stratum of the total contributes one sample
+    assert counts.sum() == 200 * 256
+
+
+def test_importance_weights_follow_the_formula():
+    buffer = filled_buffer(alpha=0.5, beta=0.6)
+    td = np.array([0.1, 0.5, 1.0, 2.0, 4.0, 0.2, 3.0, 8.0])
+    buffer.update_priorities(np.arange(8), td)
+    samples = buffer.sample(64)
+    p = (np.abs(td) + 1e-6) ** 0.5
+    probability = p / p.sum()
+    weights = (8 * probability) ** -0.6 / (8 * probability.min()) ** -0.6
+    np.testing.assert_allclose(buffer.last_weights, weights[buffer.last_indices], rtol=1e-6)
+    # the sampled rows are the transitions at those slots (reward i at slot i)
+    np.testing.assert_array_equal(samples.rewards.numpy().ravel(), buffer.last_indices)
+
+
+def test_new_transitions_enter_at_the_largest_priority():
+    buffer = filled_buffer(n=4, alpha=0.4)
+    np.testing.assert_allclose(buffer.tree.leaves(np.arange(4)), 1.0)
+    buffer.update_priorities(np.array([0, 1]), np.array([9.0, 0.5]))
+    obs = np.zeros((1, 3), dtype=np.float32)
+    buffer.add(obs, obs, np.zeros((1, 2)), np.zeros(1), np.array([False]), [{}])
+    assert buffer.tree.leaves(np.array([4]))[0] == pytest.approx((9.0 + 1e-6) ** 0.4)
+
+
+def test_bad_arguments_are_named():
+    with pytest.raises(ValueError, match="alpha"):
+        filled_buffer(alpha=-1)
+    with pytest.raises(ValueError, match="epsilon"):
+        filled_buffer(epsilon=0)
+    buffer = filled_buffer()
+    with pytest.raises(ValueError, match="2 indices but 3 TD errors"):
+        buffer.update_priorities(np.array([0, 1]), np.ones(3))
+    with pytest.raises(ValueError, match="finite"):
+        buffer.update_priorities(np.array([0]), np.array([np.nan]))
+
+
+def test_per_agent_names():
+    assert parse_agent("per").buffer == "per"
+    assert (parse_agent("per").gradient_steps, parse_agent("per").train_every) == (1, "step")
+    assert parse_agent("per-utd10").gradient_steps == 10
+    assert not parse_agent("per").mixup
+
+
+def test_sbx_weighted_critic_loss_equals_sbx_with_unit_weights():
+    from sbx import SAC
+
+    from lcer.agents.per_sbx import PERSAC
+
+    env = gym.make("Pendulum-v1")
+    model = PERSAC(
+        "MlpPolicy",
+        env,
+        replay_buffer_class=PrioritizedReplayBuffer,
+        learning_starts=0,
+        batch_size=32,
+        policy_kwargs={"net_arch": [16, 16]},
+        seed=0,
+    )
+    rng = np.random.default_rng(0)
+    args = (
+        jnp.asarray(rng.normal(size=(32, 3)), dtype=jnp.float32),
+        jnp.asarray(rng.uniform(-1, 1, size=(32, 1)), dtype=jnp.float32),
+        jnp.asarray(rng.normal(size=(32, 3)), dtype=jnp.float32),
+        jnp.asarray(rng.normal(size=32), dtype=jnp.float32),
+        jnp.zeros(32),
+        jnp.full(32, 0.99),
+    )
+    states = (model.policy.actor_state, model.policy.qf_state, model.ent_coef_state)
+    key = jax.random.PRNGKey(3)
+    plain, (plain_loss, _), _ = SAC.update_critic(*states, *args, key)
+    ones, (ones_loss, _), td, _ = PERSAC.update_critic_weighted(*states, *args, jnp.ones(32), key)
+    assert float(ones_loss) == pytest.approx(float(plain_loss), rel=1e-6)
+    for a, b in zip(jax.tree.leaves(plain.params), jax.tree.leaves(ones.params), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    _, (double_loss, _), _, _ = PERSAC.update_critic_weighted(
+        *states, *args, jnp.full(32, 2.0), key
+    )
+    assert float(double_loss) == pytest.approx(2 * float(plain_loss), rel=1e-5)
+    assert td.shape == (32,) and bool(jnp.all(td >= 0))
+
+
+@pytest.mark.parametrize("framework", ["sbx", "sb3"])
+def test_priorities_change_after_training(framework):
+    if framework == "sbx":
+        from lcer.agents.per_sbx import PERSAC as Agent
+    else:
+        from lcer.agents.per_sb3 import TorchPERSAC as Agent
+    model = Agent(
+        "MlpPolicy",
+        gym.make("Pendulum-v1"),
+        replay_buffer_class=PrioritizedReplayBuffer,
+        learning_starts=100,
+        batch_size=32,
+        gradient_steps=2,
+        policy_kwargs={"net_arch": [16, 16]},
+        seed=0,
+    )
+    model.learn(300)
+    leaves = model.replay_buffer.tree.leaves(np.arange(300))
+    assert np.unique(leaves).size > 50  # priorities no longer all at the initial maximum
+    assert leaves.max() <= model.replay_buffer.max_priority**0.4 + 1e-12
+    assert np.all(leaves > 0)
+
+
+def test_per_agents_need_the_prioritized_buffer():
+    from lcer.agents.per_sbx import PERSAC
+
+    with pytest.raises(ValueError, match="PrioritizedReplayBuffer"):
+        PERSAC("MlpPolicy", gym.make("Pendulum-v1"))
