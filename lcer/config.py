@@ -51,6 +51,12 @@ class RunConfig:
     per_alpha: float = _opt("PER priority exponent alpha")
     per_beta: float = _opt("PER importance-sampling exponent beta")
     per_epsilon: float = _opt("PER priority eps added to |TD error|")
+    mbpo_real_ratio: float = _opt("MBPO: fraction of real transitions per batch")
+    mbpo_rollout_samples: int = _opt("MBPO: rollout start states per model update")
+    mbpo_rollout: list[int] = _opt("MBPO: min epoch, max epoch, min length, max length")
+    mbpo_model_train_freq: int = _opt("MBPO: env steps between model fits and rollouts")
+    mbpo_epoch_length: int = _opt("MBPO: env steps per epoch (rollout schedule unit)")
+    mbpo_retain_epochs: int = _opt("MBPO: epochs of rollouts the model pool keeps")
     n_sampled_goal: int = _opt("HER: relabeled goals per transition (strategy 'future')")
     her_gradient_steps: int = _opt("her-sac: gradient steps per episode (Table B.3's HER row)")
     normalize_observations: bool = _opt("standardize observations and goals (VecNormalize)")
@@ -150,6 +156,10 @@ def validate(config: RunConfig) -> None:
         "eval_episodes",
         "checkpoint_every",
         "her_gradient_steps",
+        "mbpo_rollout_samples",
+        "mbpo_model_train_freq",
+        "mbpo_epoch_length",
+        "mbpo_retain_epochs",
     )
     for name in positive:
         value = getattr(config, name)
@@ -167,6 +177,14 @@ def validate(config: RunConfig) -> None:
             raise ValueError(f"{name} must be a positive number, got {value!r}")
     if not 0 < config.gamma <= 1:
         raise ValueError(f"gamma must lie in (0, 1], got {config.gamma!r}")
+    if not 0 < config.mbpo_real_ratio <= 1:
+        raise ValueError(f"mbpo_real_ratio must lie in (0, 1], got {config.mbpo_real_ratio!r}")
+    rollout = config.mbpo_rollout
+    if len(rollout) != 4 or any(int(v) < 0 for v in rollout) or rollout[2] > rollout[3]:
+        raise ValueError(
+            "mbpo_rollout must be four integers: min epoch, max epoch, min length, max length "
+            f"(min length <= max length), got {rollout!r}"
+        )
     for name in ("per_alpha", "per_beta"):
         value = getattr(config, name)
         if not isinstance(value, int | float) or value < 0:
@@ -227,6 +245,7 @@ def _parse_bool(text: str) -> bool:
 
 _PARSERS = {
     "net_arch": _parse_net_arch,
+    "mbpo_rollout": _parse_net_arch,
     "target_entropy": _parse_entropy,
     "normalize_observations": _parse_bool,
 }

@@ -14,13 +14,22 @@ from importlib import resources
 from typing import Any, Literal
 
 BufferKind = Literal[
-    "uniform", "per", "lcer-rm", "lcer-cc", "nmer", "her", "her-lcer-rm", "her-lcer-cc", "her-nmer"
+    "uniform",
+    "per",
+    "mbpo",
+    "lcer-rm",
+    "lcer-cc",
+    "nmer",
+    "her",
+    "her-lcer-rm",
+    "her-lcer-cc",
+    "her-nmer",
 ]
 TrainEvery = Literal["step", "episode"]
 
 MIXUP_AGENTS: tuple[str, ...] = ("lcer-rm", "lcer-cc", "nmer")
 AGENT_PATTERNS = (
-    "sac, sac-utd<N>, sac-nub<N>, per, per-utd<N>, lcer-rm, lcer-cc, nmer, "
+    "sac, sac-utd<N>, sac-nub<N>, per, per-utd<N>, mbpo, lcer-rm, lcer-cc, nmer, "
     "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer"
 )
 
@@ -45,13 +54,14 @@ class AgentSpec:
 
     @property
     def mixup(self) -> bool:
-        return self.buffer not in ("uniform", "her", "per")
+        return self.buffer not in ("uniform", "her", "per", "mbpo")
 
     @property
     def needs_termination(self) -> bool:
-        """Mixup on flat tasks builds transitions the env never produced; their terminal flag
-        is recomputed with the task's termination function (goal tasks only truncate)."""
-        return self.mixup and not self.her
+        """Mixup and model rollouts on flat tasks build transitions the env never produced;
+        their terminal flag comes from the task's termination function (goal tasks only
+        truncate)."""
+        return (self.mixup or self.buffer == "mbpo") and not self.her
 
 
 def parse_agent(name: str) -> AgentSpec:
@@ -63,6 +73,8 @@ def parse_agent(name: str) -> AgentSpec:
         return AgentSpec(key, "her", None, "episode")  # Table B.3's HER row decides
     if key == "per":
         return AgentSpec(key, "per", 1, "step")
+    if key == "mbpo":
+        return AgentSpec(key, "mbpo", None, None)  # Table B.2's UTD per env
     match = re.fullmatch(r"per-utd(\d+)", key)
     if match:
         if int(match.group(1)) < 1:

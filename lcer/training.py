@@ -166,6 +166,25 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str
     kind = config.agent_spec.buffer
     if kind == "uniform":
         return None, {}
+    if kind == "mbpo":
+        from lcer.buffers.mbpo import MBPOReplayBuffer
+
+        min_epoch, max_epoch, min_length, max_length = config.mbpo_rollout
+        return MBPOReplayBuffer, {
+            "real_ratio": config.mbpo_real_ratio,
+            "rollout_samples": config.mbpo_rollout_samples,
+            "schedule": {
+                "min_epoch": min_epoch,
+                "max_epoch": max_epoch,
+                "min_length": min_length,
+                "max_length": max_length,
+            },
+            "epoch_length": config.mbpo_epoch_length,
+            "model_train_freq": config.mbpo_model_train_freq,
+            "retain_epochs": config.mbpo_retain_epochs,
+            "termination_fn": _termination_fn(config, env.observation_space.shape[0]),
+            "seed": config.seed,
+        }
     if kind == "per":
         from lcer.buffers.per import PrioritizedReplayBuffer
 
@@ -277,11 +296,20 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         model = build_model(config, env)
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     callback = RunCallback(config, run, eval_envs, wall_offset, progress)
+    callbacks: Any = callback
+    if config.agent_spec.buffer == "mbpo":
+        from stable_baselines3.common.callbacks import CallbackList
+
+        from lcer.mbpo.callback import MBPOCallback
+
+        callbacks = CallbackList(
+            [MBPOCallback(start_after=max(config.learning_starts, 2)), callback]
+        )
     try:
         with _sigterm_as_interrupt():
             model.learn(
                 total_timesteps=config.steps - start_step,
-                callback=callback,
+                callback=callbacks,
                 reset_num_timesteps=checkpoint is None,
                 log_interval=10,
             )

@@ -28,6 +28,7 @@ TINY = [
     "32",
     "--no-progress",
 ]
+MBPO = ["--gradient-steps", "2", "--mbpo-rollout-samples", "500", "--mbpo-model-train-freq", "100"]
 MIXUP = ["--gradient-steps", "2", "--n-clusters", "10", "--n-neighbors", "3"]
 EVAL_COLUMNS = ["eval_mean", "eval_std", "eval_median", "eval_iqr", "eval_length"]
 
@@ -48,6 +49,10 @@ def _train(tmp_path, agent, *extra, env="InvertedPendulum-v5", name=None):
         ("sac-nub20", []),
         ("per", []),
         ("per-utd2", ["--framework", "sb3"]),
+        (
+            "mbpo",
+            MBPO,
+        ),
         ("lcer-rm", MIXUP),
         ("lcer-cc", MIXUP),
         ("nmer", MIXUP),
@@ -64,6 +69,8 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
         assert rows[-1]["gradient_steps"] == 2 * (300 - 100 - 1)
     if agent.startswith("per"):  # priorities were written back; the policy plays
         assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0
+    if agent == "mbpo":  # model fits at 200 (after the warm-up) and 300, timed
+        assert rows[-1]["cluster_updates"] == 2 and rows[-1]["cluster_update_time_s"] > 0
     if agent.startswith("lcer") or agent == "nmer":
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2

@@ -26,6 +26,7 @@ COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, str]]] = {
     "lcer-rm": ("lcer", {"variant": "rm"}),
     "nmer-sklearn": ("nmer", {"knn_backend": "sklearn"}),
     "nmer": ("nmer", {"knn_backend": "faiss"}),
+    "mbpo-model": ("mbpo", {}),  # the model fit of MBPO on all data so far (no rollouts)
 }
 COMPUTE_TIME_SETTINGS = ("budget_s", "update_every")
 
@@ -144,7 +145,10 @@ class ComputeTimeJob(Job):
         obs, actions, next_obs, episode_length = random_stream(self.env, self.steps, self.seed)
         update_every = int(self.settings.get("update_every", episode_length))
         budget = float(self.settings.get("budget_s", math.inf))
-        buffer = self._buffer(obs.shape[1], actions.shape[1], update_every)
+        if COMPUTE_TIME_METHODS[self.agent][0] == "mbpo":
+            buffer: Any = ModelFitTimer(obs, actions, next_obs, update_every, self.seed)
+        else:
+            buffer = self._buffer(obs.shape[1], actions.shape[1], update_every)
         done, info = np.zeros(1, dtype=bool), [{}]
         for t in range(self.steps):
             buffer.add(obs[t : t + 1], next_obs[t : t + 1], actions[t : t + 1], [0.0], done, info)
@@ -202,6 +206,28 @@ class ComputeTimeJob(Job):
             **extra,
             **kwargs,
         )
+
+
+class ModelFitTimer:
+    """The compute-time stand-in of a buffer for MBPO: every ``update_every`` added
+    transitions, refit a fresh-data GaussianEnsemble (7 members, [200] x 5) on all of them."""
+
+    def __init__(self, obs, actions, next_obs, update_every: int, seed: int) -> None:
+        from lcer.mbpo.dynamics import GaussianEnsemble
+
+        self.data = (obs, actions, next_obs)
+        self.update_every, self.seen = update_every, 0
+        self.model = GaussianEnsemble(obs.shape[1], actions.shape[1], seed=seed)
+        self.n_cluster_updates, self.cluster_update_time = 0, 0.0
+
+    def add(self, *_: Any) -> None:
+        self.seen += 1
+        if self.seen % self.update_every == 0:
+            obs, actions, next_obs = (part[: self.seen] for part in self.data)
+            rewards = np.zeros(self.seen, dtype=np.float32)  # the stream's rewards do not time
+            result = self.model.fit(obs, actions, next_obs, rewards)
+            self.n_cluster_updates += 1
+            self.cluster_update_time += result.seconds
 
 
 def random_stream(env_id: str, steps: int, seed: int) -> tuple[np.ndarray, ...]:

@@ -1,0 +1,54 @@
+"""The MBPO schedule inside SB3's ``learn``: refit the model and roll out every
+``model_train_freq`` env steps, and log what the thesis' Table 5.11 reports."""
+
+from __future__ import annotations
+
+import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
+
+from lcer.buffers.mbpo import MBPOReplayBuffer
+
+
+class MBPOCallback(BaseCallback):
+    """Pass to ``learn`` with an :class:`MBPOReplayBuffer` agent (SB3 or SBX SAC).
+
+    :param start_after: first model update once this many real transitions are stored
+        (the agent's ``learning_starts`` is the natural choice).
+    """
+
+    def __init__(self, start_after: int = 1000, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if start_after < 2:
+            raise ValueError(f"start_after must be at least 2, got {start_after}")
+        self.start_after = start_after
+        self.fit_time_total = 0.0
+
+    def _on_training_start(self) -> None:
+        if not isinstance(self.model.replay_buffer, MBPOReplayBuffer):
+            raise ValueError(
+                "MBPOCallback needs replay_buffer_class=MBPOReplayBuffer, got "
+                f"{type(self.model.replay_buffer).__name__}"
+            )
+
+    def _on_step(self) -> bool:
+        buffer: MBPOReplayBuffer = self.model.replay_buffer
+        stored = buffer.size() * buffer.n_envs
+        if stored < self.start_after:
+            return True
+        due = self.num_timesteps % buffer.model_train_freq == 0
+        resumed = buffer.v_size == 0 and bool(buffer.fits)  # pool not pickled: rebuild it
+        if due or resumed:
+            self.update(buffer)
+        return True
+
+    def update(self, buffer: MBPOReplayBuffer) -> None:
+        def policy(obs: np.ndarray) -> np.ndarray:
+            return self.model.predict(obs, deterministic=False)[0]
+
+        result = buffer.model_update(policy, self.num_timesteps)
+        self.fit_time_total += result.seconds
+        self.logger.record("mbpo/validation_mse", result.validation_mse)
+        self.logger.record("mbpo/fit_time_s", result.seconds)
+        self.logger.record("mbpo/fit_epochs", result.epochs)
+        self.logger.record("mbpo/rollout_length", buffer.rollout_length)
+        self.logger.record("mbpo/virtual_transitions", buffer.v_size)
