@@ -30,7 +30,7 @@ TrainEvery = Literal["step", "episode"]
 MIXUP_AGENTS: tuple[str, ...] = ("lcer-rm", "lcer-cc", "nmer")
 AGENT_PATTERNS = (
     "sac, sac-utd<N>, sac-nub<N>, per, per-utd<N>, mbpo, lcer-rm, lcer-cc, nmer, "
-    "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer"
+    "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer, her-mbpo"
 )
 
 
@@ -54,7 +54,7 @@ class AgentSpec:
 
     @property
     def mixup(self) -> bool:
-        return self.buffer not in ("uniform", "her", "per", "mbpo")
+        return self.buffer not in ("uniform", "her", "per", "mbpo", "her-mbpo")
 
     @property
     def needs_termination(self) -> bool:
@@ -73,8 +73,8 @@ def parse_agent(name: str) -> AgentSpec:
         return AgentSpec(key, "her", None, "episode")  # Table B.3's HER row decides
     if key == "per":
         return AgentSpec(key, "per", 1, "step")
-    if key == "mbpo":
-        return AgentSpec(key, "mbpo", None, None)  # Table B.2's UTD per env
+    if key in ("mbpo", "her-mbpo"):
+        return AgentSpec(key, key, None, None)  # the env preset's UTD / steps per episode
     match = re.fullmatch(r"per-utd(\d+)", key)
     if match:
         if int(match.group(1)) < 1:

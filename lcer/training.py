@@ -166,25 +166,8 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str
     kind = config.agent_spec.buffer
     if kind == "uniform":
         return None, {}
-    if kind == "mbpo":
-        from lcer.buffers.mbpo import MBPOReplayBuffer
-
-        min_epoch, max_epoch, min_length, max_length = config.mbpo_rollout
-        return MBPOReplayBuffer, {
-            "real_ratio": config.mbpo_real_ratio,
-            "rollout_samples": config.mbpo_rollout_samples,
-            "schedule": {
-                "min_epoch": min_epoch,
-                "max_epoch": max_epoch,
-                "min_length": min_length,
-                "max_length": max_length,
-            },
-            "epoch_length": config.mbpo_epoch_length,
-            "model_train_freq": config.mbpo_model_train_freq,
-            "retain_epochs": config.mbpo_retain_epochs,
-            "termination_fn": _termination_fn(config, env.observation_space.shape[0]),
-            "seed": config.seed,
-        }
+    if kind in ("mbpo", "her-mbpo"):
+        return _mbpo_buffer(config, env)
     if kind == "per":
         from lcer.buffers.per import PrioritizedReplayBuffer
 
@@ -218,6 +201,31 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str
     if base == "lcer-cc":
         kwargs["alpha"] = config.alpha
     return LCERBuffer, kwargs
+
+
+def _mbpo_buffer(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
+    from lcer.buffers.mbpo import HerMBPOReplayBuffer, MBPOReplayBuffer
+
+    min_epoch, max_epoch, min_length, max_length = config.mbpo_rollout
+    kwargs = {
+        "real_ratio": config.mbpo_real_ratio,
+        "rollout_samples": config.mbpo_rollout_samples,
+        "schedule": {
+            "min_epoch": min_epoch,
+            "max_epoch": max_epoch,
+            "min_length": min_length,
+            "max_length": max_length,
+        },
+        "epoch_length": config.mbpo_epoch_length,
+        "model_train_freq": config.mbpo_model_train_freq,
+        "retain_epochs": config.mbpo_retain_epochs,
+        "seed": config.seed,
+    }
+    if config.agent_spec.her:
+        kwargs.update(n_sampled_goal=config.n_sampled_goal, goal_selection_strategy="future")
+        return HerMBPOReplayBuffer, kwargs
+    kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
+    return MBPOReplayBuffer, kwargs
 
 
 def buffer_capacity(config: RunConfig) -> int:
@@ -297,7 +305,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     callback = RunCallback(config, run, eval_envs, wall_offset, progress)
     callbacks: Any = callback
-    if config.agent_spec.buffer == "mbpo":
+    if config.agent_spec.buffer in ("mbpo", "her-mbpo"):
         from stable_baselines3.common.callbacks import CallbackList
 
         from lcer.mbpo.callback import MBPOCallback

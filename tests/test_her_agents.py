@@ -19,6 +19,7 @@ ROBOTICS_TASKS = [
     "HandManipulateBlockRotateXYZ-v1",
     "HandManipulateBlockFull-v1",
 ]
+MBPO = ["--gradient-steps", "5", "--mbpo-rollout-samples", "300", "--mbpo-model-train-freq", "100"]
 TINY = [
     "--steps",
     "300",
@@ -63,6 +64,10 @@ def test_robotics_task_builds_and_steps(env_id):
         ("her-lcer-rm", ["--gradient-steps", "5"]),
         ("her-lcer-cc", ["--gradient-steps", "5"]),
         ("her-nmer", ["--gradient-steps", "5"]),
+        (
+            "her-mbpo",
+            MBPO,
+        ),
         ("sac", []),
         ("sac-nub5", []),
     ],
@@ -91,6 +96,8 @@ def test_goal_agents_train_on_fetch_reach(tmp_path, framework, agent, extra):
     assert rows[-1]["gradient_steps"] == (199 if agent == "sac" else 3 * 5)
     if agent.startswith("her-") and agent not in ("her-sac", "her-sac-nub5"):
         assert rows[-1]["cluster_updates"] > 0
+    if agent == "her-mbpo":  # model fits at steps 200 and 300, and a pool of rollouts
+        assert rows[-1]["cluster_updates"] == 2
 
 
 @pytest.mark.parametrize(

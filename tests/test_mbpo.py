@@ -66,25 +66,32 @@ class StepModel:
 def test_rollouts_stop_at_terminal_states():
     buf = buffer(rollout_samples=300, model_train_freq=250, epoch_length=1000)
     buf.ensemble = StepModel()
-    buf._new_pool(buf.pool_capacity(5))
-    obs = buf.real_data()[0]
-    added = buf.rollout(lambda o: np.zeros((len(o), 1)), obs, length=5)
-    # step 1: s in [0, 0.2] -> [0.5, 0.7], alive; step 2: -> [1.0, 1.2] > 1 for (almost) all
-    done = buf.v_dones[: buf.v_size].astype(bool)
-    starts = buf.v_obs[: buf.v_size, 0]
-    assert added == buf.v_size
-    assert np.all(done == (buf.v_next_obs[: buf.v_size, 0] > 1.0))
-    assert not np.any(starts > 1.0)  # no rollout continues from a terminal state
-    assert added < 5 * 300 and np.all(buf.v_rewards[: buf.v_size] == 1.0)
+    buf.pool = buf.pool.resized(buf.pool_capacity(5))
+    added = buf.rollout(lambda o: np.zeros((len(o), 1)), length=5)
+    # step 1: s in [0, 0.2] -> [0.5, 0.7], alive; step 2: -> [1.0, 1.2], terminal; no step 3
+    pool = buf.pool.newest(buf.pool.size)
+    done = pool["done"].ravel().astype(bool)
+    assert added == buf.pool.size == 2 * 300
+    assert np.array_equal(done, pool["next_obs"][:, 0] > 1.0)
+    assert done.sum() == 300 and not np.any(pool["obs"][:, 0] > 1.0)
+    assert np.all(pool["reward"] == 1.0)
 
 
 def test_batches_mix_real_and_virtual_at_the_configured_ratio():
     buf = buffer(real=100, rollout_samples=100, real_ratio=0.05)
     batch = buf.sample(200)
     assert float(batch.rewards.sum()) == 0.0  # no pool yet: all real
-    buf._new_pool(5000)
+    buf.pool = buf.pool.resized(5000)
     n = 3000
-    buf.add_virtual(np.ones((n, 2)), np.zeros((n, 1)), np.ones(n), np.ones((n, 2)), np.zeros(n))
+    buf.pool.add(
+        {
+            "obs": np.ones((n, 2)),
+            "action": np.zeros((n, 1)),
+            "reward": np.ones(n),
+            "next_obs": np.ones((n, 2)),
+            "done": np.zeros(n),
+        }
+    )
     batch = buf.sample(1000)
     assert batch.rewards.shape == (1000, 1)
     assert int((batch.rewards == 0).sum()) == 50  # real rewards are 0, virtual ones 1
@@ -92,17 +99,25 @@ def test_batches_mix_real_and_virtual_at_the_configured_ratio():
 
 def test_the_pool_keeps_the_newest_rollouts_and_is_not_pickled():
     buf = buffer()
-    buf._new_pool(10)
+    buf.pool = buf.pool.resized(10)
     for start in range(0, 25, 5):
         block = np.arange(start, start + 5, dtype=np.float32)
-        buf.add_virtual(
-            np.c_[block, block], np.zeros((5, 1)), block, np.c_[block, block], np.zeros(5)
+        buf.pool.add(
+            {
+                "obs": np.c_[block, block],
+                "action": np.zeros((5, 1)),
+                "reward": block,
+                "next_obs": np.c_[block, block],
+                "done": np.zeros(5),
+            }
         )
-    assert buf.v_size == 10 and sorted(buf.v_rewards.tolist()) == list(range(15, 25))
-    buf._resize_pool(4)
-    assert sorted(buf.v_rewards[: buf.v_size].tolist()) == [21, 22, 23, 24]
+    assert buf.pool.size == 10
+    assert sorted(buf.pool.arrays["reward"].ravel().tolist()) == list(range(15, 25))
+    small = buf.pool.resized(4)
+    assert small.newest(4)["reward"].ravel().tolist() == [21, 22, 23, 24]
     clone = pickle.loads(pickle.dumps(buf))
-    assert clone.v_size == 0 and len(clone.v_obs) == 0 and clone.size() == buf.size()
+    assert clone.pool.size == 0 and clone.pool.capacity == 0 and clone.size() == buf.size()
+    assert buf.pool.size == 10  # pickling leaves the live buffer alone
 
 
 def test_rollout_length_schedule():

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-from lcer.buffers.mbpo import MBPOReplayBuffer
+from lcer.buffers.mbpo import ModelRolloutMixin
 
 
 class MBPOCallback(BaseCallback):
@@ -24,24 +24,25 @@ class MBPOCallback(BaseCallback):
         self.fit_time_total = 0.0
 
     def _on_training_start(self) -> None:
-        if not isinstance(self.model.replay_buffer, MBPOReplayBuffer):
+        if not isinstance(self.model.replay_buffer, ModelRolloutMixin):
             raise ValueError(
-                "MBPOCallback needs replay_buffer_class=MBPOReplayBuffer, got "
+                "MBPOCallback needs replay_buffer_class=MBPOReplayBuffer or "
+                "HerMBPOReplayBuffer, got "
                 f"{type(self.model.replay_buffer).__name__}"
             )
 
     def _on_step(self) -> bool:
-        buffer: MBPOReplayBuffer = self.model.replay_buffer
+        buffer: ModelRolloutMixin = self.model.replay_buffer
         stored = buffer.size() * buffer.n_envs
         if stored < self.start_after:
             return True
         due = self.num_timesteps % buffer.model_train_freq == 0
-        resumed = buffer.v_size == 0 and bool(buffer.fits)  # pool not pickled: rebuild it
+        resumed = buffer.pool.size == 0 and bool(buffer.fits)  # pool not pickled: rebuild it
         if due or resumed:
             self.update(buffer)
         return True
 
-    def update(self, buffer: MBPOReplayBuffer) -> None:
+    def update(self, buffer: ModelRolloutMixin) -> None:
         def policy(obs: np.ndarray) -> np.ndarray:
             return self.model.predict(obs, deterministic=False)[0]
 
@@ -51,4 +52,4 @@ class MBPOCallback(BaseCallback):
         self.logger.record("mbpo/fit_time_s", result.seconds)
         self.logger.record("mbpo/fit_epochs", result.epochs)
         self.logger.record("mbpo/rollout_length", buffer.rollout_length)
-        self.logger.record("mbpo/virtual_transitions", buffer.v_size)
+        self.logger.record("mbpo/virtual_transitions", buffer.pool.size)
