@@ -73,7 +73,7 @@ class Suite:
                                 env, agent, seed, {**settings, "steps": steps}, tuple(checkpoints)
                             )
                         )
-        jobs.sort(key=lambda job: job.agent in ("sac", "her-sac"))
+        jobs.sort(key=lambda job: _cost_rank(job.agent))
         return jobs
 
     def check(self, scale: str) -> None:
@@ -97,6 +97,13 @@ class Suite:
             },
             indent=2,
         )
+
+
+def _cost_rank(agent: str) -> int:
+    """Model-based runs first, one-update-per-step runs last: the pool's cores end together."""
+    if agent.endswith("mbpo") or agent == "mbpo-model":
+        return 0
+    return 2 if agent in ("sac", "her-sac", "per") else 1
 
 
 def builtin_suites() -> list[str]:
