@@ -15,15 +15,19 @@ from lcer.presets import env_preset, parse_agent, preset_env_ids
         ("lcer-rm", "lcer-rm", None, None),
         ("lcer-cc", "lcer-cc", None, None),
         ("nmer", "nmer", None, None),
+        ("per", "per", 1, "step"),
+        ("per-utd10", "per", 10, "step"),
+        ("mbpo", "mbpo", None, None),
+        ("her-mbpo", "her-mbpo", None, None),
     ],
 )
 def test_agent_names(name, buffer, steps, every):
     spec = parse_agent(name)
     assert (spec.buffer, spec.gradient_steps, spec.train_every) == (buffer, steps, every)
-    assert spec.needs_termination == (buffer != "uniform")
+    assert spec.needs_termination == (buffer not in ("uniform", "per", "her-mbpo"))
 
 
-@pytest.mark.parametrize("bad", ["per", "sac-utd", "sac-utd0", "lcer", "sac-utdx"])
+@pytest.mark.parametrize("bad", ["per-nub5", "per-utd0", "sac-utd", "sac-utd0", "lcer", "sac-utdx"])
 def test_unknown_agent_names_are_errors(bad):
     with pytest.raises(ValueError, match="agent"):
         parse_agent(bad)
@@ -143,3 +147,20 @@ def test_config_json_round_trip(tmp_path):
     path = tmp_path / "config.json"
     path.write_text(config.to_json())
     assert RunConfig.from_json_file(path) == config
+
+
+def test_per_and_mbpo_presets_follow_table_b2():
+    hopper, ip, fetch = (
+        env_preset(e) for e in ("Hopper-v5", "InvertedPendulum-v5", "FetchReach-v4")
+    )
+    assert (hopper["per_alpha"], hopper["per_beta"], hopper["per_epsilon"]) == (0.4, 0.6, 1e-6)
+    assert hopper["mbpo_rollout"] == [20, 100, 1, 15] and ip["mbpo_rollout"] == [1, 15, 1, 1]
+    assert env_preset("AntTruncated-v5")["mbpo_rollout"] == [20, 100, 1, 25]
+    assert fetch["mbpo_rollout"] == [0, 1, 3, 3]  # Table B.3: rollout length 3 throughout
+    for preset in (hopper, ip, fetch):
+        assert preset["mbpo_real_ratio"] == 0.05 and preset["mbpo_rollout_samples"] == 100_000
+        assert (preset["mbpo_model_train_freq"], preset["mbpo_epoch_length"]) == (250, 1000)
+    config = resolve_config("Hopper-v5", "mbpo")
+    assert config.gradient_steps == 20 and config.train_every == "step"  # Table B.2's UTD
+    with pytest.raises(ValueError, match="mbpo_rollout must be four integers"):
+        resolve_config("Hopper-v5", "mbpo", {"mbpo_rollout": [1, 2, 5, 3]})
