@@ -69,6 +69,13 @@ def _report_text(
     seeds = sorted({r.seed for r in records})
     lines = [f"# Report: {title}" + (f" ({suite['scale']} scale)" if "scale" in suite else "")]
     lines += ["", f"{len(records)} runs; seeds {seeds}."]
+    walls = [r.rows[-1].get("wall_time_s", float("nan")) for r in records]
+    walls = [w for w in walls if w == w]
+    if walls:
+        lines.append(
+            f"Training time of the runs: {sum(walls) / 3600:.2f} h in all, the longest "
+            f"{max(walls) / 60:.1f} min (each on its own core)."
+        )
     if table_id:
         lines.append(f"Reproduces thesis Table {table_id}.")
     if compute:
