@@ -1,6 +1,7 @@
 """Suites end to end (local pool and Ray), resumption after an interrupt, bad suite files,
 and the shipped thesis suites."""
 
+import json
 import os
 import shutil
 import signal
@@ -13,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from lcer.experiments.jobs import ComputeTimeJob
-from lcer.experiments.suite import builtin_suites, load_suite, run_suite
+from lcer.experiments.suite import builtin_suites, check_same_suite, load_suite, run_suite
 from lcer.reporting.thesis import thesis_cells, thesis_checkpoints
 
 TINY = """
@@ -54,8 +55,17 @@ def test_tiny_suite_runs_locally_and_a_rerun_skips_every_run(tmp_path):
     again = run_suite(tiny_suite(tmp_path), out=out, workers=2)
     assert all(o.skipped for o in again)
     assert stamps(out) == before
-    with pytest.raises(ValueError, match="holds another suite or scale"):
+    with pytest.raises(ValueError, match="holds another suite or scale \\(steps, checkpoints"):
         run_suite(tiny_suite(tmp_path, steps=400), out=out)
+
+
+def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):
+    suite = load_suite("locomotion-ip")
+    before = json.loads(suite.to_json("quick"))
+    grown = {**before, "agents": [*before["agents"], "sac-utd20"], "seeds": [0, 1, 2, 3]}
+    check_same_suite(before, grown, tmp_path)  # more agents and seeds: allowed
+    with pytest.raises(ValueError, match="scale differ"):
+        check_same_suite(before, {**before, "scale": "thesis"}, tmp_path)
 
 
 def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):

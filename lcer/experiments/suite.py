@@ -217,6 +217,18 @@ def _list_of(data: dict[str, Any], key: str, kind: type, where: str) -> list[Any
     return list(value)
 
 
+def check_same_suite(before: dict[str, Any], now: dict[str, Any], out: Path) -> None:
+    """A results folder belongs to one suite at one scale; more envs, agents or seeds only
+    add runs to it and are allowed (a suite grows as agents are added)."""
+    fixed = ("name", "kind", "scale", "steps", "checkpoints")
+    changed = [key for key in fixed if before.get(key) != now[key]]
+    if changed:
+        raise ValueError(
+            f"{str(out)!r} holds another suite or scale ({', '.join(changed)} differ); "
+            "choose another --out"
+        )
+
+
 def run_suite(
     suite: str | Path | Suite,
     *,
@@ -242,12 +254,7 @@ def run_suite(
     recorded = out / SUITE_FILE
     described = suite.to_json(scale)
     if recorded.is_file():
-        before, now = json.loads(recorded.read_text()), json.loads(described)
-        fixed = ("name", "kind", "scale", "steps", "checkpoints")
-        if any(before.get(key) != now[key] for key in fixed):
-            raise ValueError(
-                f"{str(out)!r} holds another suite or scale ({recorded}); choose another --out"
-            )  # more envs, agents or seeds only add runs: allowed
+        check_same_suite(json.loads(recorded.read_text()), json.loads(described), out)
     recorded.write_text(described + "\n", encoding="utf-8")
     jobs = suite.jobs(scale)
     say = log or (lambda line: None)
