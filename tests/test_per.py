@@ -40,6 +40,10 @@ def test_sum_tree_sums_minima_and_prefix_search():
     assert tree.total == pytest.approx(values.sum())
     assert tree.min == 0.0
     assert 7 not in tree.find(rng.random(2000) * values.sum())  # zero priority: never drawn
+    # a value at (or, by rounding, past) the total lands on the last non-empty leaf
+    partial = SumTree(16)
+    partial.update(np.arange(5), np.array([0.1, 0.2, 0.3, 0.0, 0.4]))
+    assert partial.find(np.array([partial.total, partial.total * (1 + 1e-12)])).tolist() == [4, 4]
     with pytest.raises(IndexError):
         tree.update(np.array([13]), np.array([1.0]))
     with pytest.raises(ValueError, match="non-negative"):

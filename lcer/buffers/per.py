@@ -77,11 +77,11 @@ class SumTree:
         node = np.ones(value.shape, dtype=np.int64)
         while node[0] < self.leaf_start:
             left = 2 * node
-            go_right = value >= self.sums[left]
+            # never into an empty subtree: rounding can leave v a hair above the left sum
+            go_right = (value >= self.sums[left]) & (self.sums[left + 1] > 0)
             value = np.where(go_right, value - self.sums[left], value)
             node = np.where(go_right, left + 1, left)
-        # rounding can step onto an empty leaf past the last filled one: step back
-        return np.minimum(node - self.leaf_start, self.capacity - 1)
+        return node - self.leaf_start
 
 
 class PrioritizedReplayBuffer(ReplayBuffer):
