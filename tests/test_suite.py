@@ -232,3 +232,24 @@ def test_compute_time_job_times_a_fixed_update_schedule(tmp_path):
     assert (tmp_path / job.name / "progress.csv").stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match="unknown compute-time setting"):
         ComputeTimeJob("Hopper-v5", "lcer-rm", 0, 10, (10,), {"updte_every": 1}).check()
+
+
+def test_a_failed_run_is_reported_and_the_suite_exits_non_zero(tmp_path, capsys):
+    from lcer.cli import main
+    from lcer.config import resolve_config
+    from lcer.rundir import RunDirectory
+
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    held = RunDirectory.create(
+        out / "InvertedPendulum-v5_sac_s0", resolve_config("InvertedPendulum-v5", "sac")
+    )
+    held.acquire()  # another process holds this run: it must fail, the others finish
+    try:
+        code = main(["suite", "run", str(suite), "--out", str(out), "--workers", "2"])
+    finally:
+        held.release()
+    captured = capsys.readouterr()
+    assert code == 1
+    assert "FAILED InvertedPendulum-v5_sac_s0" in captured.err and "in use" in captured.err
+    assert "3 of 4 runs finished" in captured.out
+    assert len(list(out.glob("*/state.json"))) == 3
