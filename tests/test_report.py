@@ -84,7 +84,7 @@ def test_a_folder_without_suite_file_reports_every_run_at_its_last_step(tmp_path
     write_runs(tmp_path, suite=False)
     main(["report", str(tmp_path)])
     text = (tmp_path / "report" / "tables.md").read_text()
-    assert "| lcer-rm | 767 | 300 | - |" in text  # no thesis table named: no thesis column
+    assert "| lcer-rm | 767 | 300 |\n" in text  # no thesis table named: no thesis column
 
 
 def test_report_of_an_empty_folder_is_an_error(tmp_path, capsys):

@@ -23,8 +23,9 @@ def _pyplot():
 def learning_curves(
     records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
 ) -> list[Path]:
-    """One panel per env; per agent the mean over seeds of the EMA-smoothed curves and the
-    band between their 25th and 75th percentiles (steps every seed reached)."""
+    """One panel per env; per agent the mean over seeds of the EMA-smoothed curves, the band
+    between their 25th and 75th percentiles (steps every seed reached), and dots at the
+    unsmoothed mean."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
@@ -34,10 +35,12 @@ def learning_curves(
             if not runs:
                 continue
             steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
-            curves = [ema([r.at(s) for s in steps], SMOOTHING) for r in runs]
-            mean, q25, q75 = band(curves)
+            raw = [[r.at(s) for s in steps] for r in runs]
+            mean, q25, q75 = band([ema(curve, SMOOTHING) for curve in raw])
             (line,) = ax.plot(steps, mean, label=agent)
             ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)
+            # the unsmoothed mean: with few evaluations the EMA lags far behind it
+            ax.plot(steps, np.mean(raw, axis=0), "o", ms=3, color=line.get_color(), alpha=0.6)
         metric = mine[0].metric if mine else "return"
         ax.set_title(env)
         ax.set_xlabel("timesteps")

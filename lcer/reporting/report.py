@@ -92,7 +92,8 @@ def _report_text(
             "μ: mean over seeds of each seed's evaluation (10 deterministic episodes: the mean "
             "return, or the success rate at episode end for goal tasks); IQR: q75 - q25 over "
             "seeds. The figure smooths each seed's curve with an exponential moving average "
-            f"({SMOOTHING}) and draws the mean and the band between q25 and q75 over seeds.",
+            f"({SMOOTHING}) and draws the mean and the band between q25 and q75 over seeds; "
+            "the dots are the unsmoothed means (with few evaluations the average lags).",
         ]
     lines += ["", f"![figure]({figure})", ""]
     for table in tables:

@@ -33,9 +33,16 @@ class Table:
 
     def markdown(self) -> str:
         unit = {"success": "success rate %", "return": "return", "seconds": "cumulative s"}
+        with_thesis = {
+            step: any(
+                c.thesis_mean == c.thesis_mean for (_, s), c in self.cells.items() if s == step
+            )
+            for step in self.checkpoints
+        }  # a thesis column only where the thesis has a cell at that step
         head = ["agent"]
         for step in self.checkpoints:
-            head += [f"{_k(step)} μ", f"{_k(step)} IQR", f"{_k(step)} thesis μ"]
+            head += [f"{_k(step)} μ", f"{_k(step)} IQR"]
+            head += [f"{_k(step)} thesis μ"] if with_thesis[step] else []
         lines = [
             f"**{self.env}** ({unit[self.metric]}; thesis Table {self.thesis_table or '-'})",
             "",
@@ -47,10 +54,11 @@ class Table:
             for step in self.checkpoints:
                 cell = self.cells.get((agent, step))
                 if cell is None:
-                    row += ["-", "-", "-"]
+                    row += ["-"] * (3 if with_thesis[step] else 2)
                     continue
                 row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
-                row.append(_fmt(cell.thesis_mean, self.metric))
+                if with_thesis[step]:
+                    row.append(_fmt(cell.thesis_mean, self.metric))
             lines.append("| " + " | ".join(row) + " |")
         return "\n".join(lines)
 
