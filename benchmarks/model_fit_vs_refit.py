@@ -70,6 +70,7 @@ def main() -> None:
         "|---|---|---|---|",
     ]
     print(machine_line())
+    lcer_rm_refit(data, 2000)  # first-call costs (faiss threads, allocations) out of the table
     for n in args.sizes:
         start = time.perf_counter()
         refit = lcer_rm_refit(data, n)
