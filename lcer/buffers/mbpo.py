@@ -18,6 +18,7 @@ rebuilds it, and until then batches are all real.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,9 +30,9 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lcer.buffers.base import _discover_env_id
+from lcer.buffers.base import MixupReplayBuffer
 from lcer.mbpo.dynamics import FitResult, GaussianEnsemble
-from lcer.termination import TerminationFn, termination_fn_for
+from lcer.termination import TerminationFn
 
 PolicyFn = Any  # fn(obs batch) -> action batch (the current stochastic policy)
 
@@ -88,7 +89,7 @@ class VirtualPool:
         return {name: array[index] for name, array in self.arrays.items()}
 
 
-class ModelRolloutMixin:
+class ModelRolloutMixin(ABC):
     """What both MBPO buffers share: the ensemble, its refits, the schedule, the pool."""
 
     def _setup_model_rollouts(
@@ -167,11 +168,13 @@ class ModelRolloutMixin:
         return state
 
     # subclasses ------------------------------------------------------------------
-    def model_training_data(self) -> tuple[np.ndarray, ...]:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def model_training_data(self) -> tuple[np.ndarray, ...]:
+        """(states, actions, next states, rewards) of every real transition."""
 
-    def rollout(self, policy: PolicyFn, length: int) -> int:  # pragma: no cover
-        raise NotImplementedError
+    @abstractmethod
+    def rollout(self, policy: PolicyFn, length: int) -> int:
+        """Add ``length``-step model rollouts to the pool; the number of rows added."""
 
 
 class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
@@ -234,19 +237,9 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
             ensemble_kwargs=ensemble_kwargs,
             seed=seed,
         )
-        self.termination_fn = self._termination(termination_fn, observation_space)
-
-    @staticmethod
-    def _termination(fn: str | TerminationFn | None, space: spaces.Box) -> TerminationFn:
-        if callable(fn):
-            return fn
-        env_id = fn if isinstance(fn, str) else _discover_env_id()
-        if env_id is None:
-            raise ValueError(
-                "termination_fn: not given and no SB3/SBX agent env to take it from; pass an "
-                "env id such as 'Hopper-v5' or a callable fn(obs, action, next_obs)"
-            )
-        return termination_fn_for(env_id, obs_dim=space.shape[0])
+        self.termination_fn = MixupReplayBuffer._resolve_termination(
+            termination_fn, observation_space
+        )
 
     def model_training_data(self) -> tuple[np.ndarray, ...]:
         upper = self.buffer_size if self.full else self.pos

@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,7 +32,7 @@ COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, str]]] = {
 COMPUTE_TIME_SETTINGS = ("budget_s", "update_every")
 
 
-class Job:
+class Job(ABC):
     """What the pool needs of a job: a run directory name, a check, and ``run(out)``."""
 
     env: str
@@ -44,11 +45,13 @@ class Job:
 
         return default_run_name(self.env, self.agent, self.seed)
 
-    def check(self) -> None:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abstractmethod
+    def check(self) -> None:
+        """Raise ``ValueError`` naming the problem if the job cannot run."""
 
-    def run(self, out: str | Path) -> Rows:  # pragma: no cover - overridden
-        raise NotImplementedError
+    @abstractmethod
+    def run(self, out: str | Path) -> Rows:
+        """Run (or resume, or reuse) the job's directory under ``out``; its progress rows."""
 
     def is_finished(self, out: str | Path) -> bool:
         return (Path(out) / self.name / "state.json").is_file()
