@@ -138,3 +138,41 @@ def test_bad_arguments_are_named():
         GaussianEnsemble(2, 1).fit(
             np.zeros((1, 2)), np.zeros((1, 1)), np.zeros((1, 2)), np.zeros(1)
         )
+
+
+def test_rollouts_use_the_buffers_action_scale():
+    """SB3 stores actions rescaled to [-1, 1]; InvertedPendulum's bounds are [-3, 3]. The
+    model is fitted on stored actions, so rollouts must feed it (and store) the same scale."""
+    import gymnasium as gym
+    from sbx import SAC
+
+    from lcer.mbpo.callback import MBPOCallback
+
+    env = gym.make("InvertedPendulum-v5")
+    assert float(env.action_space.high[0]) == 3.0
+    model = SAC(
+        "MlpPolicy",
+        env,
+        learning_starts=150,
+        gradient_steps=1,
+        policy_kwargs=dict(net_arch=[16]),
+        replay_buffer_class=MBPOReplayBuffer,
+        replay_buffer_kwargs=dict(
+            rollout_samples=2000,
+            model_train_freq=100,
+            termination_fn="InvertedPendulum-v5",
+            ensemble_kwargs=dict(members=2, n_elites=1, hidden=(16,)),
+        ),
+        seed=0,
+    )
+    callback = MBPOCallback(start_after=150)
+    model.learn(200, callback=callback)
+    buf = model.replay_buffer
+    assert buf.fits and buf.pool.size > 0
+    stored = np.abs(buf.actions[: buf.pos]).max()
+    virtual = np.abs(buf.pool.newest(buf.pool.size)["action"])
+    assert stored <= 1.0 and virtual.max() <= 1.0
+    assert virtual.mean() > 0.2  # a spread of actions, not clipped to a sliver
+    obs = buf.observations[:5, 0]
+    scaled = callback.rollout_policy(obs)
+    assert np.all(np.abs(scaled) <= 1.0) and scaled.shape == (5, 1)

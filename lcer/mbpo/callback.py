@@ -42,11 +42,17 @@ class MBPOCallback(BaseCallback):
             self.update(buffer)
         return True
 
-    def update(self, buffer: ModelRolloutMixin) -> None:
-        def policy(obs: np.ndarray) -> np.ndarray:
-            return self.model.predict(obs, deterministic=False)[0]
+    def rollout_policy(self, obs: np.ndarray | dict) -> np.ndarray:
+        """The current stochastic policy on stored (raw) observations, in the buffer's
+        action scale: SB3 stores actions rescaled to [-1, 1], ``predict`` returns them in
+        the env's bounds (InvertedPendulum: [-3, 3]), so the rollout rescales them back."""
+        normalizer = self.model.get_vec_normalize_env()
+        seen = normalizer.normalize_obs(obs) if normalizer is not None else obs
+        action = self.model.predict(seen, deterministic=False)[0]
+        return self.model.policy.scale_action(action)
 
-        result = buffer.model_update(policy, self.num_timesteps)
+    def update(self, buffer: ModelRolloutMixin) -> None:
+        result = buffer.model_update(self.rollout_policy, self.num_timesteps)
         self.fit_time_total += result.seconds
         self.logger.record("mbpo/validation_mse", result.validation_mse)
         self.logger.record("mbpo/fit_time_s", result.seconds)
