@@ -70,30 +70,6 @@ def record_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | N
     return data
 
 
-def random_stream(env_id: str, n_steps: int, seed: int = 0, env_kwargs: dict | None = None):
-    """Real transitions of a uniformly random policy (quick; no learning)."""
-    import gymnasium as gym
-
-    env = gym.make(env_id, **(env_kwargs or {}))
-    env.action_space.seed(seed)
-    obs, _ = env.reset(seed=seed)
-    rows = []
-    for _ in range(n_steps):
-        action = env.action_space.sample()
-        nxt, reward, terminated, truncated, _ = env.step(action)
-        rows.append((obs, action, reward, nxt, terminated or truncated, truncated))
-        obs = env.reset()[0] if terminated or truncated else nxt
-    obs, act, rew, nxt, done, trunc = (np.array(x) for x in zip(*rows, strict=True))
-    return {
-        "obs": obs,
-        "actions": act,
-        "rewards": rew,
-        "next_obs": nxt,
-        "dones": done,
-        "truncated": trunc,
-    }
-
-
 def spaces_for(data: dict):
     """Box observation and action spaces matching a recorded stream."""
     from gymnasium import spaces

@@ -8,6 +8,12 @@ ShadowHand Reach's size (the first 82 observation dims of Ant-v5 plus its 8 acti
 policy, fixed 50-step episodes like ShadowHand Reach). A method that passes ``--budget``
 seconds stops; its later cells read "> budget".
 
+The ``compute-time`` suite (``lcer suite run compute-time``) measures the same table as a
+resumable suite of run directories, on seeded random-policy streams with a fixed update
+schedule (every method sees the same one), and adds MBPO's model fit. This script keeps the
+recorded SAC streams: their episode ends are those of a learning policy, so the number of
+updates grows as the policy improves, as in the thesis' runs.
+
     python benchmarks/cluster_update_time.py                # all three, 50k steps
     python benchmarks/cluster_update_time.py --steps 20000 --envs ip
 """
@@ -18,9 +24,10 @@ import argparse
 import time
 
 import numpy as np
-from _common import RESULTS, feed, machine_line, random_stream, record_stream, spaces_for
+from _common import RESULTS, feed, machine_line, record_stream, spaces_for
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
+from lcer.experiments.streams import random_stream
 
 METHODS = {
     "mini-batch k-Means, sklearn partial_fit (LCER-CC, thesis)": (

@@ -21,11 +21,12 @@ import argparse
 import time
 
 import numpy as np
-from _common import feed, machine_line, random_stream, record_stream, spaces_for
+from _common import feed, machine_line, record_stream, spaces_for
 from sklearn.cluster import KMeans
 
 from lcer import LCERReplayBuffer
 from lcer.clustering import KMEANS_BACKENDS, RunningZScore, inertia, initial_centers, make_kmeans
+from lcer.experiments.streams import random_stream
 
 
 def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:

@@ -15,11 +15,12 @@ import argparse
 import time
 
 import numpy as np
-from _common import machine_line, median_time, random_stream
+from _common import machine_line, median_time
 from gymnasium import spaces
 
 from lcer import LCERReplayBuffer
 from lcer.clustering import nearest_center
+from lcer.experiments.streams import random_stream
 
 
 def main() -> None:

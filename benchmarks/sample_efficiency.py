@@ -20,6 +20,7 @@ No smoothing (the thesis smooths its figures with an exponential factor of 0.75)
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -28,64 +29,14 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, machine_line
 
-# The thesis' tables at their checkpoints, as anchors next to our figures (v2 / v1 tasks)
-THESIS_TABLES: dict[str, tuple[str, tuple[int, ...], dict[str, tuple[float, ...]]]] = {
-    "InvertedPendulum": (
-        "Table 5.3",
-        (5000, 10000, 15000),
-        {
-            "lcer-cc": (901, 1000, 1000),
-            "lcer-rm": (903, 872, 999),
-            "nmer": (967, 999, 1000),
-            "sac": (92, 77, 948),
-            "sac-utd10": (964, 961, 998),
-        },
-    ),
-    "FetchReach": (
-        "Table 5.8 (success %)",
-        (10000, 20000, 30000),
-        {
-            "her-lcer-cc": (99, 100, 100),
-            "her-lcer-rm": (99, 100, 100),
-            "her-nmer": (99, 100, 100),
-            "her-sac": (87, 100, 100),
-            "her-sac-nub200": (99, 100, 100),
-            "sac": (2, 26, 99),
-            "sac-nub200": (35, 67, 67),
-        },
-    ),
-    "HandReach": (
-        "Table 5.9, ShadowHandReach (success %)",
-        (10000, 20000, 30000, 40000, 50000),
-        {
-            "her-lcer-cc": (98, 100, 100, 100, 100),
-            "her-lcer-rm": (99, 100, 100, 100, 100),
-            "her-nmer": (91, 93, 91, 93, 93),
-            "her-sac": (84, 100, 100, 100, 100),
-            "her-sac-nub200": (65, 80, 80, 79, 80),
-            "sac": (0, 0, 0, 0, 1),
-            "sac-nub200": (0, 0, 0, 0, 0),
-        },
-    ),
-}
 
+def thesis_table(env: str) -> str | None:
+    """The thesis table (5.3-5.10) that has ``env``, from the shipped thesis data."""
+    from lcer.reporting.thesis import THESIS_ENV, thesis_cells
 
-def thesis_anchor(env: str) -> tuple[str, tuple[int, ...], dict[str, tuple[float, ...]]] | None:
-    for prefix, table in THESIS_TABLES.items():
-        if env.startswith(prefix):
-            return table
-    return None
-
-
-def summarize(rows_by_seed: list[list[dict]], step: int, column: str) -> tuple[float, float]:
-    """Mean over seeds and IQR over seeds of ``column`` at ``step``."""
-    import numpy as np
-
-    values = [row[column] for rows in rows_by_seed for row in rows if row["timesteps"] == step]
-    if not values:
-        return float("nan"), float("nan")
-    q25, q75 = np.percentile(values, [25, 75])
-    return float(np.mean(values)), float(q75 - q25)
+    name = THESIS_ENV.get(env, env)
+    tables = sorted({key[0] for key in thesis_cells() if key[1] == name and key[0] != "5.11"})
+    return tables[0] if tables else None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -99,6 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default=str(RESULTS / "runs"))
     args = parser.parse_args(argv)
     from lcer.experiments.runner import Outcome, TrainJob, run_jobs
+    from lcer.reporting.stats import mean_iqr
+    from lcer.reporting.thesis import thesis_value
 
     agents = [a.strip() for a in args.agents.split(",") if a.strip()]
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -135,8 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     column, scale, unit = (
         ("eval_success_rate", 100.0, "success %") if goal_task else ("eval_mean", 1.0, "return")
     )
-    anchor = thesis_anchor(args.env)
-    label = f"thesis {anchor[0]}" if anchor else "thesis"
+    table_id = thesis_table(args.env)
+    label = f"thesis Table {table_id}" if table_id else "thesis"
     lines = [
         f"## Sample efficiency: {args.env}, {unit} ({args.framework}, seeds {args.seeds})",
         "",
@@ -149,19 +102,16 @@ def main(argv: list[str] | None = None) -> int:
     ]
     headline = {}
     for agent in agents:
-        rows_by_seed = [rows for job, rows in zip(jobs, results, strict=True) if job.agent == agent]
-        cells = []
+        rows = [rows for job, rows in zip(jobs, results, strict=True) if job.agent == agent]
+        cells, thesis = [], []
         for step in checkpoints:
-            mean, iqr = summarize(rows_by_seed, step, column)
+            values = [row[column] for run in rows for row in run if row["timesteps"] == step]
+            mean, iqr = mean_iqr(values)
             cells += [f"{scale * mean:.0f}", f"{scale * iqr:.0f}"]
             headline[(agent, step)] = scale * mean
-        thesis = "-"
-        if anchor is not None and agent in anchor[2]:
-            steps, values = anchor[1], anchor[2][agent]
-            thesis = " / ".join(
-                f"{values[steps.index(s)]:g}" if s in steps else "-" for s in checkpoints
-            )
-        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {thesis} |")
+            value = thesis_value(table_id, args.env, agent, step)[0] if table_id else math.nan
+            thesis.append("-" if math.isnan(value) else f"{value:g}")
+        lines.append(f"| {agent} | " + " | ".join(cells) + f" | {' / '.join(thesis)} |")
     lines += [
         "",
         f"μ: mean over seeds of the {unit} of 10 deterministic evaluation episodes; IQR over "

@@ -9,11 +9,12 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
-from _common import feed, machine_line, median_time, random_stream, spaces_for
+from _common import feed, machine_line, median_time, spaces_for
 from stable_baselines3.common.buffers import ReplayBuffer
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
 from lcer.buffers.mixup import standard_normal
+from lcer.experiments.streams import random_stream
 
 
 def filled(cls, data, n, **kwargs):

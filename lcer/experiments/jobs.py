@@ -135,6 +135,7 @@ class ComputeTimeJob(Job):
         check_env_id(self.env)
 
     def run(self, out: str | Path) -> Rows:
+        from lcer.experiments.streams import episode_length, random_stream
         from lcer.rundir import RunDirectory
 
         path = Path(out) / self.name
@@ -145,8 +146,11 @@ class ComputeTimeJob(Job):
         path.mkdir(parents=True)
         (path / "compute_time.json").write_text(self.describe() + "\n", encoding="utf-8")
         run.acquire()
-        obs, actions, next_obs, episode_length = random_stream(self.env, self.steps, self.seed)
-        update_every = int(self.settings.get("update_every", episode_length))
+        stream = random_stream(self.env, self.steps, self.seed)
+        obs, actions, next_obs = (
+            stream[key].astype(np.float32) for key in ("obs", "actions", "next_obs")
+        )
+        update_every = int(self.settings.get("update_every", episode_length(self.env)))
         budget = float(self.settings.get("budget_s", math.inf))
         if COMPUTE_TIME_METHODS[self.agent][0] == "mbpo":
             buffer: Any = ModelFitTimer(obs, actions, next_obs, update_every, self.seed)
@@ -231,27 +235,3 @@ class ModelFitTimer:
             result = self.model.fit(obs, actions, next_obs, rewards)
             self.n_cluster_updates += 1
             self.cluster_update_time += result.seconds
-
-
-def random_stream(env_id: str, steps: int, seed: int) -> tuple[np.ndarray, ...]:
-    """(obs, actions, next_obs, episode length) of a seeded uniform-random policy."""
-    from lcer.envs import is_goal_conditioned, make_env
-
-    env = make_env(env_id)
-    goal = is_goal_conditioned(env)
-    env.action_space.seed(seed)
-
-    def flat(o: Any) -> np.ndarray:
-        return np.concatenate([o["observation"], o["desired_goal"]]) if goal else o
-
-    obs, _ = env.reset(seed=seed)
-    rows = []
-    for _ in range(steps):
-        action = env.action_space.sample()
-        nxt, _, terminated, truncated, _ = env.step(action)
-        rows.append((flat(obs), action, flat(nxt)))
-        obs = env.reset()[0] if terminated or truncated else nxt
-    length = env.spec.max_episode_steps or 1000
-    env.close()
-    o, a, n = (np.asarray(x, dtype=np.float32) for x in zip(*rows, strict=True))
-    return o, a, n, int(length)
