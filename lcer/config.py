@@ -18,6 +18,7 @@ from lcer.envs import check_env_id
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
 FRAMEWORKS = ("sbx", "sb3")
+ENTROPY_MODES = ("auto", "fixed")  # SB3's -dim(A) target; α held at ent_coef_init
 
 
 def _opt(help_text: str, **extra: Any) -> Any:
@@ -40,8 +41,10 @@ class RunConfig:
     tau: float = _opt("Polyak coefficient of the target critics")
     batch_size: int = _opt("training batch size")
     buffer_size: int = _opt("replay capacity (capped at --steps: the same run, less memory)")
-    ent_coef_init: float = _opt("initial entropy coefficient (learned, SAC 'auto')")
-    target_entropy: float | str = _opt("entropy target, or 'auto' for -dim(A)")
+    ent_coef_init: float = _opt("initial entropy coefficient α (learned unless target 'fixed')")
+    target_entropy: float | str = _opt(
+        "entropy target, 'auto' for -dim(A), or 'fixed' to keep α at ent_coef_init"
+    )
     learning_starts: int = _opt("warm-up steps with random actions before training")
     gradient_steps: int = _opt("gradient steps per env step (or per episode, see train_every)")
     train_every: str = _opt("'step' (UTD) or 'episode' (gradient steps per episode)")
@@ -201,9 +204,11 @@ def validate(config: RunConfig) -> None:
         raise ValueError(f"framework must be one of {FRAMEWORKS}, got {config.framework!r}")
     if config.train_every not in ("step", "episode"):
         raise ValueError(f"train_every must be 'step' or 'episode', got {config.train_every!r}")
-    if not (isinstance(config.target_entropy, int | float) or config.target_entropy == "auto"):
+    if not (
+        isinstance(config.target_entropy, int | float) or config.target_entropy in ENTROPY_MODES
+    ):
         raise ValueError(
-            f"target_entropy must be a number or 'auto', got {config.target_entropy!r}"
+            f"target_entropy must be a number, 'auto' or 'fixed', got {config.target_entropy!r}"
         )
     if not config.net_arch or any(int(h) < 1 for h in config.net_arch):
         raise ValueError(f"net_arch must list positive layer sizes, got {config.net_arch!r}")
@@ -226,12 +231,14 @@ def _parse_net_arch(text: str) -> list[int]:
 
 
 def _parse_entropy(text: str) -> float | str:
-    if text == "auto":
+    if text in ENTROPY_MODES:
         return text
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number or 'auto', got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected a number, 'auto' or 'fixed', got {text!r}"
+        ) from None
 
 
 def _parse_bool(text: str) -> bool:

@@ -253,12 +253,19 @@ def build_model(config: RunConfig, env: Any) -> Any:
         gradient_steps=config.gradient_steps,
         replay_buffer_class=buffer_class,
         replay_buffer_kwargs=buffer_kwargs,
-        ent_coef=f"auto_{config.ent_coef_init}",
-        target_entropy=config.target_entropy,
+        **entropy_arguments(config),
         policy_kwargs={"net_arch": list(config.net_arch)},
         seed=config.seed,
         device=config.device,
     )
+
+
+def entropy_arguments(config: RunConfig) -> dict[str, Any]:
+    """SAC's ``ent_coef`` / ``target_entropy``: α learned from ``ent_coef_init`` towards the
+    target, or (target ``'fixed'``) held at ``ent_coef_init``."""
+    if config.target_entropy == "fixed":
+        return {"ent_coef": float(config.ent_coef_init)}
+    return {"ent_coef": f"auto_{config.ent_coef_init}", "target_entropy": config.target_entropy}
 
 
 # --------------------------------------------------------------------------- the run

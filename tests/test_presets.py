@@ -116,7 +116,7 @@ def test_sac_agents_fix_their_schedule():
         ({"gamma": 1.5}, "gamma must lie in"),
         ({"checkpoint_every": 7000}, "checkpoint_every .* multiple of eval_every"),
         ({"framework": "tf"}, "framework must be one of"),
-        ({"target_entropy": "high"}, "target_entropy must be a number or 'auto'"),
+        ({"target_entropy": "high"}, "target_entropy must be a number, 'auto' or 'fixed'"),
     ],
 )
 def test_bad_settings_name_the_setting(overrides, message):
@@ -164,3 +164,37 @@ def test_per_and_mbpo_presets_follow_table_b2():
     assert config.gradient_steps == 20 and config.train_every == "step"  # Table B.2's UTD
     with pytest.raises(ValueError, match="mbpo_rollout must be four integers"):
         resolve_config("Hopper-v5", "mbpo", {"mbpo_rollout": [1, 2, 5, 3]})
+
+
+@pytest.mark.parametrize("framework", ["sbx", "sb3"])
+def test_fixed_entropy_keeps_alpha_and_auto_learns_it(framework):
+    """``target_entropy = 'fixed'`` holds α at ``ent_coef_init``; a number learns it."""
+    import gymnasium as gym
+    import numpy as np
+
+    from lcer.training import build_model
+
+    def alpha_after(target):
+        overrides = {
+            "steps": 400,
+            "learning_starts": 100,
+            "framework": framework,
+            "target_entropy": target,
+            "ent_coef_init": 0.05,
+            "net_arch": [16],
+            "device": "cpu",
+        }
+        config = resolve_config("InvertedPendulum-v5", "sac", overrides)
+        model = build_model(config, gym.make("InvertedPendulum-v5"))
+        model.learn(300)
+        if framework == "sb3":
+            coef = (
+                model.ent_coef_tensor
+                if model.ent_coef_optimizer is None
+                else (model.log_ent_coef.exp())
+            )
+            return float(coef.detach())
+        return float(model.ent_coef.apply({"params": model.ent_coef_state.params}))
+
+    assert alpha_after("fixed") == pytest.approx(0.05)
+    assert not np.isclose(alpha_after(-1.0), 0.05, rtol=1e-3)
