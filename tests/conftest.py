@@ -1,6 +1,9 @@
-"""Shared helpers: small Box spaces and a filler that adds structured transitions."""
+"""Shared helpers: small Box spaces, a filler that adds structured transitions, and the
+signal set-up of the interrupt tests' child processes."""
 
 from __future__ import annotations
+
+import signal
 
 import numpy as np
 import pytest
@@ -75,6 +78,13 @@ def on_segment(x, a, b, atol=1e-4):
     lam = np.where(dd > 0, (e * d).sum(-1) / np.where(dd > 0, dd, 1.0), 0.0)
     resid = np.abs(e - lam[..., None] * d).max(-1)
     return lam, resid
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` giving a child Ctrl-C's default: a shell starts background jobs
+    (``cmd &``) with SIGINT ignored, children inherit that, and Python then never raises
+    KeyboardInterrupt, so the interrupt tests would depend on how pytest was started."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
 @pytest.fixture

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import default_sigint
 
 from lcer.experiments.jobs import ComputeTimeJob
 from lcer.experiments.suite import builtin_suites, check_same_suite, load_suite, run_suite
@@ -71,7 +72,9 @@ def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):
 def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):
     suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
     command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
-    process = subprocess.Popen(command, start_new_session=True, stdout=subprocess.DEVNULL)
+    process = subprocess.Popen(
+        command, start_new_session=True, stdout=subprocess.DEVNULL, preexec_fn=default_sigint
+    )
     deadline = time.monotonic() + 240
     while not list(out.glob("*/state.json")):  # the first run has finished
         assert time.monotonic() < deadline and process.poll() is None

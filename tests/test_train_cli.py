@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import default_sigint
 
 from lcer.cli import main
 from lcer.rundir import RunDirectory
@@ -135,7 +136,13 @@ def test_resume_after_a_killed_process(tmp_path, how):
         "--eval-every",
         "200",
     ]
-    process = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    process = subprocess.Popen(
+        args,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+    )
     run = RunDirectory(tmp_path / "InvertedPendulum-v5_lcer-rm_s0")
     _wait_for_rows(run.progress_path, 2, process)
     process.send_signal(how)
