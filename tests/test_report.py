@@ -92,3 +92,30 @@ def test_report_of_an_empty_folder_is_an_error(tmp_path, capsys):
         main(["report", str(tmp_path)])
     assert exit_info.value.code == 2
     assert "holds no run directories" in capsys.readouterr().err
+
+
+def test_compute_time_report_marks_methods_that_passed_their_budget(tmp_path):
+    # (agent, cumulative seconds at 10k / 20k, stopped over budget after n transitions)
+    methods = [("lcer-rm", [1.0, 3.0], None), ("nmer", [40.0], 15_000), ("mbpo-model", [], 6000)]
+    for agent, seconds, stopped in methods:
+        path = tmp_path / f"Hopper-v5_{agent}_s0"
+        path.mkdir()
+        meta = {"kind": "compute-time", "env": "Hopper-v5", "agent": agent, "seed": 0}
+        (path / "compute_time.json").write_text(json.dumps({**meta, "budget_s": 300}))
+        run = RunDirectory(path)
+        for i, value in enumerate(seconds):
+            row = {"timesteps": 10_000 * (i + 1), "cluster_updates": 10 * (i + 1)}
+            run.append_progress({**row, "cluster_update_time_s": value})
+        run.mark_finished({"timesteps": stopped or 20_000, "over_budget": stopped is not None})
+    info = {"name": "compute-time", "scale": "quick", "table": "5.11", "envs": ["Hopper-v5"]}
+    info |= {"agents": [m[0] for m in methods], "checkpoints": [10_000, 20_000]}
+    (tmp_path / "suite.json").write_text(json.dumps(info))
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep" / "tables.md").read_text()
+    assert "| lcer-rm | 1.00 | 0.00 | 0.49 | 3.00 | 0.00 | 2.45 |" in text
+    assert "| nmer | 40.00 | 0.00 | 0.61 | > 300 (budget) | - | 0.69 |" in text
+    assert "| mbpo-model | > 300 (budget) | - | 55.00 | > 300 (budget) | - | 117.62 |" in text
+    rows = list(csv.DictReader((tmp_path / "rep" / "tables.csv").open()))
+    over = {(r["agent"], int(r["timesteps"])) for r in rows if r["over_budget_s"]}
+    assert over == {("nmer", 20_000), ("mbpo-model", 10_000), ("mbpo-model", 20_000)}
+    assert "3 runs" in (tmp_path / "rep" / "report.md").read_text()

@@ -20,6 +20,8 @@ class RunRecord:
     kind: str  # "training" or "compute-time"
     rows: Rows
     path: Path
+    budget_s: float | None = None  # compute-time: the method passed this budget and stopped
+    stopped_at: int | None = None  # ... after this many transitions
 
     @property
     def metric(self) -> str:
@@ -53,9 +55,13 @@ def collect_runs(folder: str | Path) -> list[RunRecord]:
             continue
         meta = json.loads(marker.read_text(encoding="utf-8"))
         kind = "compute-time" if marker.name == "compute_time.json" else "training"
-        rows = RunDirectory(path).read_progress()
-        if rows:
-            records.append(
-                RunRecord(meta["env"], meta["agent"], int(meta["seed"]), kind, rows, path)
-            )
+        run = RunDirectory(path)
+        rows = run.read_progress()
+        record = RunRecord(meta["env"], meta["agent"], int(meta["seed"]), kind, rows, path)
+        state = run.finished_state() or {}
+        if kind == "compute-time" and state.get("over_budget"):
+            record.budget_s = float(meta.get("budget_s", math.nan))
+            record.stopped_at = int(state["timesteps"])
+        if rows or record.budget_s is not None:  # over budget before its first checkpoint
+            records.append(record)
     return records

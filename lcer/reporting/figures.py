@@ -30,14 +30,14 @@ def learning_curves(
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         mine = [r for r in records if r.env == env]
-        for agent in agents:
+        for i, agent in enumerate(agents):  # one colour per agent in every panel
             runs = [r for r in mine if r.agent == agent]
             if not runs:
                 continue
             steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
             raw = [[r.at(s) for s in steps] for r in runs]
             mean, q25, q75 = band([ema(curve, SMOOTHING) for curve in raw])
-            (line,) = ax.plot(steps, mean, label=agent)
+            (line,) = ax.plot(steps, mean, label=agent, color=f"C{i % 10}")
             ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)
             # the unsmoothed mean: with few evaluations the EMA lags far behind it
             ax.plot(steps, np.mean(raw, axis=0), "o", ms=3, color=line.get_color(), alpha=0.6)
@@ -57,14 +57,17 @@ def compute_time_figure(
     """Cumulative update time per method over timesteps (median over seeds), log scale."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
+    budgets = sorted({r.budget_s for r in records if r.budget_s is not None})
     for ax, env in zip(axes[0], envs, strict=True):
-        for agent in agents:
+        for i, agent in enumerate(agents):  # one colour per method in every panel
             runs = [r for r in records if r.env == env and r.agent == agent]
-            if not runs:
-                continue
             steps = sorted({int(x["timesteps"]) for r in runs for x in r.rows})
+            if not steps:
+                continue
             median = [np.median([v for r in runs if (v := r.at(s)) is not None]) for s in steps]
-            ax.plot(steps, median, marker="o", label=agent)
+            ax.plot(steps, median, marker="o", label=agent, color=f"C{i % 10}")
+        for budget in budgets:  # where methods were stopped
+            ax.axhline(budget, color="grey", linestyle="--", linewidth=0.8)
         ax.set_title(env)
         ax.set_xlabel("timesteps")
         ax.set_ylabel("cumulative update time [s]")

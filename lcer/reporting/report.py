@@ -34,7 +34,7 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     envs = suite.get("envs") or sorted({r.env for r in records})
     agents = suite.get("agents") or sorted({r.agent for r in records})
     checkpoints = suite.get("checkpoints") or sorted(
-        {int(r.rows[-1]["timesteps"]) for r in records}
+        {int(r.rows[-1]["timesteps"]) for r in records if r.rows}
     )
     tables = [build_table(records, env, checkpoints, agents, table_id) for env in envs]
     compute = any(r.kind == "compute-time" for r in records)
@@ -69,7 +69,7 @@ def _report_text(
     seeds = sorted({r.seed for r in records})
     lines = [f"# Report: {title}" + (f" ({suite['scale']} scale)" if "scale" in suite else "")]
     lines += ["", f"{len(records)} runs; seeds {seeds}."]
-    walls = [r.rows[-1].get("wall_time_s", float("nan")) for r in records]
+    walls = [r.rows[-1].get("wall_time_s", float("nan")) for r in records if r.rows]
     walls = [w for w in walls if w == w]
     if walls:
         lines.append(
@@ -84,7 +84,8 @@ def _report_text(
             "Cumulative time of the cluster (neighbourhood) update, mean over seeds, at each "
             "checkpoint; the thesis' Table 5.11 values alongside (its GPU k-Means and "
             "mini-batch k-Means accel rows are matched to our `lcer-rm` and `lcer-cc`, which "
-            "run on the CPU).",
+            'run on the CPU). "> B (budget)": the method\'s cumulative update time passed '
+            "its budget of B seconds before that checkpoint, and the run was stopped there.",
         ]
     else:
         lines += [

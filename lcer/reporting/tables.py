@@ -20,6 +20,11 @@ class Cell:
     seeds: int
     thesis_mean: float
     thesis_iqr: float | None
+    over_budget_s: float | None = None  # no value: every seed passed this budget before
+
+    @property
+    def measured(self) -> bool:
+        return self.seeds > 0
 
 
 @dataclass
@@ -56,7 +61,10 @@ class Table:
                 if cell is None:
                     row += ["-"] * (3 if with_thesis[step] else 2)
                     continue
-                row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
+                if cell.measured:
+                    row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
+                else:
+                    row += [f"> {cell.over_budget_s:g} (budget)", "-"]
                 if with_thesis[step]:
                     row.append(_fmt(cell.thesis_mean, self.metric))
             lines.append("| " + " | ".join(row) + " |")
@@ -75,6 +83,7 @@ class Table:
                 "thesis_table": self.thesis_table,
                 "thesis_mean": "" if math.isnan(cell.thesis_mean) else cell.thesis_mean,
                 "thesis_iqr": "" if cell.thesis_iqr is None else cell.thesis_iqr,
+                "over_budget_s": "" if cell.over_budget_s is None else cell.over_budget_s,
             }
             for (agent, step), cell in self.cells.items()
         ]
@@ -89,20 +98,25 @@ def build_table(
     metric = "seconds" if mine and mine[0].kind == "compute-time" else _metric(mine)
     cells = {}
     for agent in agents:
+        runs = [r for r in mine if r.agent == agent]
         for step in checkpoints:
-            values = [v for r in mine if r.agent == agent and (v := r.at(step)) is not None]
-            if not values:
-                continue
-            mean, iqr = mean_iqr(values)
+            values = [v for r in runs if (v := r.at(step)) is not None]
             thesis_mean, thesis_iqr = thesis_value(table, env, agent, step)
-            cells[(agent, step)] = Cell(mean, iqr, len(values), thesis_mean, thesis_iqr)
+            if values:
+                mean, iqr = mean_iqr(values)
+                cells[(agent, step)] = Cell(mean, iqr, len(values), thesis_mean, thesis_iqr)
+            elif runs and all(r.stopped_at is not None and r.stopped_at < step for r in runs):
+                budget = max(r.budget_s for r in runs if r.budget_s is not None)
+                cells[(agent, step)] = Cell(
+                    math.nan, math.nan, 0, thesis_mean, thesis_iqr, over_budget_s=budget
+                )
     return Table(env, metric, checkpoints, agents, cells, table)
 
 
 def tables_csv(tables: list[Table]) -> str:
     buffer = io.StringIO()
     fields = ["env", "agent", "timesteps", "metric", "mean", "iqr", "seeds"]
-    fields += ["thesis_table", "thesis_mean", "thesis_iqr"]
+    fields += ["thesis_table", "thesis_mean", "thesis_iqr", "over_budget_s"]
     writer = csv.DictWriter(buffer, fieldnames=fields)
     writer.writeheader()
     for table in tables:
