@@ -50,6 +50,29 @@ def _discover_env_id() -> str | None:
     return None if spec is None else spec.id
 
 
+def resolve_termination(
+    termination_fn: str | TerminationFn | None, observation_space: spaces.Box
+) -> TerminationFn:
+    """The termination function of a buffer's ``termination_fn`` argument: a callable as
+    given, an env id's known function, or (``None``) that of the SB3/SBX agent's env."""
+    obs_dim = observation_space.shape[0]
+    if termination_fn is None:
+        env_id = _discover_env_id()
+        if env_id is None:
+            raise ValueError(
+                "termination_fn: not given and no SB3/SBX agent env to take it from; pass an "
+                "env id such as 'Hopper-v5' or a callable fn(obs, action, next_obs)"
+            )
+        return termination_fn_for(env_id, obs_dim=obs_dim)
+    if isinstance(termination_fn, str):
+        return termination_fn_for(termination_fn, obs_dim=obs_dim)
+    if not callable(termination_fn):
+        raise ValueError(
+            f"termination_fn must be an env id or a callable, got {type(termination_fn)}"
+        )
+    return termination_fn
+
+
 class MixupReplayBuffer(ReplayBuffer):
     """An SB3 ``ReplayBuffer`` whose ``sample`` returns mixup-interpolated transitions.
 
@@ -103,7 +126,7 @@ class MixupReplayBuffer(ReplayBuffer):
             optimize_memory_usage=False,
             handle_timeout_termination=handle_timeout_termination,
         )
-        self.termination_fn = self._resolve_termination(termination_fn, observation_space)
+        self.termination_fn = resolve_termination(termination_fn, observation_space)
         self.update_every = update_every
         # SB3 seeds numpy's global state before building the buffer: inherit it
         self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
@@ -125,27 +148,6 @@ class MixupReplayBuffer(ReplayBuffer):
         # seconds spent in cluster updates, and in labeling transitions as they are added
         self.cluster_update_time = 0.0
         self.insert_time = 0.0
-
-    @staticmethod
-    def _resolve_termination(
-        termination_fn: str | TerminationFn | None, observation_space: spaces.Box
-    ) -> TerminationFn:
-        obs_dim = observation_space.shape[0]
-        if termination_fn is None:
-            env_id = _discover_env_id()
-            if env_id is None:
-                raise ValueError(
-                    "termination_fn: not given and no SB3/SBX agent env to take it from; pass an "
-                    "env id such as 'Hopper-v5' or a callable fn(obs, action, next_obs)"
-                )
-            return termination_fn_for(env_id, obs_dim=obs_dim)
-        if isinstance(termination_fn, str):
-            return termination_fn_for(termination_fn, obs_dim=obs_dim)
-        if not callable(termination_fn):
-            raise ValueError(
-                f"termination_fn must be an env id or a callable, got {type(termination_fn)}"
-            )
-        return termination_fn
 
     # ----------------------------------------------------------------- storage views
     @property

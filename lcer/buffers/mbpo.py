@@ -30,7 +30,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
-from lcer.buffers.base import MixupReplayBuffer
+from lcer.buffers.base import resolve_termination
 from lcer.mbpo.dynamics import FitResult, GaussianEnsemble
 from lcer.termination import TerminationFn
 
@@ -237,9 +237,7 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
             ensemble_kwargs=ensemble_kwargs,
             seed=seed,
         )
-        self.termination_fn = MixupReplayBuffer._resolve_termination(
-            termination_fn, observation_space
-        )
+        self.termination_fn = resolve_termination(termination_fn, observation_space)
 
     def model_training_data(self) -> tuple[np.ndarray, ...]:
         upper = self.buffer_size if self.full else self.pos
