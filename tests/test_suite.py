@@ -3,6 +3,7 @@ and the shipped thesis suites."""
 
 import json
 import os
+import secrets
 import shutil
 import signal
 import socket
@@ -99,21 +100,50 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
+def _ray_environment(home: Path, token_file: Path) -> dict[str, str]:
+    """A process environment that sees no ``RAY_*`` setting of the caller and no ``~/.ray``:
+    its HOME is a temporary folder and its token is ``token_file``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RAY_")}
+    # Ray runs its workers at nice 15 by default; next to any busy process they would crawl
+    env.update(HOME=str(home), RAY_AUTH_TOKEN_PATH=str(token_file), RAY_worker_niceness="0")
+    return env
+
+
 def test_tiny_suite_on_a_local_ray_cluster(tmp_path):
+    """A token-authenticated local cluster (Ray's default since 2.59): the head and the
+    client read the same random token from a temporary file; a client with another token
+    gets a one-line error that says what to do."""
     pytest.importorskip("ray")
     ray_bin = Path(sys.executable).with_name("ray")
+    home = tmp_path / "home"
+    home.mkdir()
+    token = tmp_path / "auth_token"
+    token.write_text(secrets.token_hex(32))
+    env = _ray_environment(home, token)
     port = _free_port()
     temp = Path("/tmp") / f"ray_lcer_{os.getpid()}"  # short: Ray's socket paths are limited
     start = [str(ray_bin), "start", "--head", f"--port={port}", "--num-cpus=2"]
     start += ["--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={temp}"]
-    # Ray runs its workers at nice 15 by default; next to any busy process they would crawl
-    env = {**os.environ, "RAY_worker_niceness": "0"}
-    subprocess.run(start, check=True, capture_output=True, timeout=120, env=env)
+    started = subprocess.run(start, capture_output=True, text=True, timeout=120, env=env)
+    assert started.returncode == 0, started.stdout[-2000:] + started.stderr[-2000:]
     try:
         out = tmp_path / "ray_out"
         command = [*LCER, "suite", "run", str(tiny_suite(tmp_path)), "--out", str(out)]
         command += ["--backend", "ray", "--address", f"127.0.0.1:{port}"]
-        result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+
+        wrong = tmp_path / "wrong_token"
+        wrong.write_text(secrets.token_hex(32))
+        refused = subprocess.run(
+            command, capture_output=True, text=True, timeout=300, env=_ray_environment(home, wrong)
+        )
+        assert refused.returncode == 2, refused.stderr[-2000:]
+        error_lines = [ln for ln in refused.stderr.splitlines() if ln.startswith("lcer suite:")]
+        assert len(error_lines) == 1, refused.stderr[-2000:]
+        assert "refused this client's authentication token" in error_lines[0]
+        assert "RAY_AUTH_TOKEN_PATH" in error_lines[0]
+        assert "Traceback" not in refused.stderr
+
+        result = subprocess.run(command, capture_output=True, text=True, timeout=600, env=env)
         assert result.returncode == 0, result.stderr[-2000:]
         assert "4 of 4 runs finished" in result.stdout
         for progress in out.glob("*/progress.csv"):
@@ -123,8 +153,10 @@ def test_tiny_suite_on_a_local_ray_cluster(tmp_path):
                 "300",
             ]
         assert len(list(out.glob("*/state.json"))) == 4
+        assert not (home / ".ray").exists()  # the token came from the file, none was made
     finally:
-        subprocess.run([str(ray_bin), "stop", "--force"], capture_output=True, timeout=120)
+        stop = [str(ray_bin), "stop", "--force"]
+        subprocess.run(stop, capture_output=True, timeout=120, env=env)
         shutil.rmtree(temp, ignore_errors=True)
 
 

@@ -20,6 +20,28 @@ def _task(job: Job, out: str, n_threads: int) -> tuple[Rows, str | None]:
     return execute(job, out)
 
 
+def is_authentication_error(exc: BaseException) -> bool:
+    """Ray >= 2.52 refuses a client without the cluster's token with ``AuthenticationError``."""
+    try:
+        from ray.exceptions import AuthenticationError
+    except ImportError:  # a Ray without token authentication
+        return False
+    return isinstance(exc, AuthenticationError)
+
+
+def authentication_message(target: str, exc: BaseException) -> str:
+    """One line that says what the client lacks and where to put it."""
+    reason = str(exc).split(". ")[0].strip().rstrip(".")
+    where = os.environ.get("RAY_AUTH_TOKEN_PATH")
+    source = f"RAY_AUTH_TOKEN_PATH={where}" if where else "~/.ray/auth_token"
+    return (
+        f"the Ray cluster at {target!r} refused this client's authentication token "
+        f"({reason}; this client reads {source}): run `ray get-auth-token` on the head "
+        "node and put that token in a file that RAY_AUTH_TOKEN_PATH names (or in "
+        "~/.ray/auth_token) on this machine"
+    )
+
+
 def run_jobs_ray(
     jobs: list[Job],
     out: str | Path,
@@ -47,7 +69,10 @@ def run_jobs_ray(
             ignore_reinit_error=True,
             log_to_driver=False,
         )
-    except ConnectionError as exc:
+    except ConnectionError as exc:  # Ray's AuthenticationError is a ConnectionError too
+        ray.shutdown()
+        if is_authentication_error(exc):
+            raise ValueError(authentication_message(target, exc)) from None
         raise ValueError(
             f"no Ray cluster at {target!r} ({exc}); start one with `ray start --head` or "
             "give --address HOST:PORT"
