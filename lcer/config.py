@@ -32,7 +32,9 @@ class RunConfig:
 
     env: str = field(metadata={"help": "gymnasium id, e.g. Hopper-v5 or AntTruncated-v5"})
     agent: str = field(metadata={"help": "sac, sac-utd<N>, sac-nub<N>, lcer-rm, ..., her-*"})
-    steps: int = _opt("env steps to train (preset: the thesis' last checkpoint)")
+    steps: int = _opt(
+        "policy steps to train after the random warm-up (preset: the thesis' last checkpoint)"
+    )
     seed: int = field(default=0, metadata={"help": "seed of agent, buffer and envs"})
     framework: str = field(default="sbx", metadata={"help": "sbx (JAX, default) or sb3 (torch)"})
     net_arch: list[int] = _opt("hidden units of actor and critics, e.g. 256,256")
@@ -46,6 +48,10 @@ class RunConfig:
         "entropy target, 'auto' for -dim(A), or 'fixed' to keep α at ent_coef_init"
     )
     learning_starts: int = _opt("warm-up steps with random actions before training")
+    count_warmup: bool = _opt(
+        "count the warm-up inside --steps and the checkpoints (lcer < 0.2); false: the "
+        "thesis' protocol, the warm-up is played first and not counted"
+    )
     gradient_steps: int = _opt("gradient steps per env step (or per episode, see train_every)")
     train_every: str = _opt("'step' (UTD) or 'episode' (gradient steps per episode)")
     n_clusters: int = _opt("LCER k-means clusters")
@@ -81,9 +87,22 @@ class RunConfig:
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
 
+    @property
+    def warmup_offset(self) -> int:
+        """Env steps played before step 0 of ``steps`` and of the checkpoints."""
+        return 0 if self.count_warmup else self.learning_starts
+
+    @property
+    def total_env_steps(self) -> int:
+        """Env steps the whole run plays: the uncounted warm-up plus ``steps``."""
+        return self.steps + self.warmup_offset
+
     @classmethod
     def from_json_file(cls, path: Path) -> RunConfig:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
+        # runs written before the thesis' protocol counted the warm-up inside their steps:
+        # they resume and report as what they were
+        data.setdefault("count_warmup", True)
         return cls(**_known_keys(data, f"config file {path}"))
 
 
@@ -135,12 +154,20 @@ def resolve_config(
                     "use lcer-rm / lcer-cc / nmer, or another sac-utd<N> / sac-nub<N>"
                 )
         values["gradient_steps"], values["train_every"] = spec.gradient_steps, spec.train_every
-    elif spec.name == "her-sac":
-        values["gradient_steps"], values["train_every"] = values["her_gradient_steps"], "episode"
+    if spec.name == "her-sac" or (spec.name == "sac" and preset["family"] == "robotics"):
+        # HER+SAC and, on goal tasks, the plain "SAC" row: her_gradient_steps after each
+        # episode (Table B.3's HER row; the thesis author's run scripts for plain SAC)
+        steps = layered.pop("her_gradient_steps", values["her_gradient_steps"])
+        values["her_gradient_steps"] = steps
+        values["gradient_steps"], values["train_every"] = steps, "episode"
     values.update(layered)
     values.setdefault("termination", env)
     if values.get("checkpoint_every") is None:
         values["checkpoint_every"] = values["eval_every"]
+    elif "checkpoint_every" not in layered and values["checkpoint_every"] % values["eval_every"]:
+        # the preset's cadence, rounded up to follow an evaluation of the given cadence
+        every = values["eval_every"]
+        values["checkpoint_every"] = -(-values["checkpoint_every"] // every) * every
     config = RunConfig(env=env, agent=spec.name, **values)
     validate(config)
     return config
@@ -168,10 +195,9 @@ def validate(config: RunConfig) -> None:
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    if not isinstance(config.normalize_observations, bool):
-        raise ValueError(
-            f"normalize_observations must be true or false, got {config.normalize_observations!r}"
-        )
+    for name in ("normalize_observations", "count_warmup"):
+        if not isinstance(getattr(config, name), bool):
+            raise ValueError(f"{name} must be true or false, got {getattr(config, name)!r}")
     if not isinstance(config.n_sampled_goal, int) or config.n_sampled_goal < 0:
         raise ValueError(f"n_sampled_goal must be an integer >= 0, got {config.n_sampled_goal!r}")
     for name in ("learning_rate", "tau", "ent_coef_init", "per_epsilon"):
@@ -196,9 +222,10 @@ def validate(config: RunConfig) -> None:
         raise ValueError(f"alpha must be non-negative, got {config.alpha!r}")
     if config.learning_starts < 0:
         raise ValueError(f"learning_starts must be >= 0, got {config.learning_starts!r}")
-    if config.learning_starts >= config.steps:
+    if config.count_warmup and config.learning_starts >= config.steps:
         raise ValueError(
-            f"steps ({config.steps}) must exceed learning_starts ({config.learning_starts})"
+            f"steps ({config.steps}) must exceed learning_starts ({config.learning_starts}) "
+            "when count_warmup is true"
         )
     if config.framework not in FRAMEWORKS:
         raise ValueError(f"framework must be one of {FRAMEWORKS}, got {config.framework!r}")
@@ -255,6 +282,7 @@ _PARSERS = {
     "mbpo_rollout": _parse_net_arch,
     "target_entropy": _parse_entropy,
     "normalize_observations": _parse_bool,
+    "count_warmup": _parse_bool,
 }
 _TYPES = {"int": int, "float": float, "str": str}
 

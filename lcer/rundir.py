@@ -28,7 +28,8 @@ from typing import Any
 from lcer.config import RunConfig
 
 PROGRESS_COLUMNS = [
-    "timesteps",
+    "timesteps",  # the thesis' step: policy steps after the warm-up (see count_warmup)
+    "env_steps",  # every env step, the warm-up's included
     "wall_time_s",
     "episodes",
     "gradient_steps",
@@ -115,11 +116,14 @@ class RunDirectory:
 
     def append_progress(self, row: dict[str, float]) -> None:
         new_file = not self.progress_path.exists()
+        if not new_file and self._progress_header() != PROGRESS_COLUMNS:
+            # a run from an older lcer: rewrite its rows under today's columns first
+            self._write_progress(self.read_progress())
         with self.progress_path.open("a", newline="") as handle:
             writer = csv.DictWriter(handle, fieldnames=PROGRESS_COLUMNS)
             if new_file:
                 writer.writeheader()
-            writer.writerow({key: row.get(key, "") for key in PROGRESS_COLUMNS})
+            writer.writerow({key: _cell(row.get(key)) for key in PROGRESS_COLUMNS})
             handle.flush()
             os.fsync(handle.fileno())
 
@@ -129,14 +133,21 @@ class RunDirectory:
         rows = [row for row in self.read_progress() if row["timesteps"] <= until]
         if last_row is not None and not any(r["timesteps"] == last_row["timesteps"] for r in rows):
             rows.append(last_row)
+        self._write_progress(rows)
+        return len(rows)
+
+    def _progress_header(self) -> list[str]:
+        with self.progress_path.open(newline="") as handle:
+            return next(csv.reader(handle), [])
+
+    def _write_progress(self, rows: list[dict[str, float]]) -> None:
         tmp = self.progress_path.with_suffix(".csv.tmp")
         with tmp.open("w", newline="") as handle:
             writer = csv.DictWriter(handle, fieldnames=PROGRESS_COLUMNS)
             writer.writeheader()
             for row in rows:
-                writer.writerow({key: row.get(key, "") for key in PROGRESS_COLUMNS})
+                writer.writerow({key: _cell(row.get(key)) for key in PROGRESS_COLUMNS})
         os.replace(tmp, self.progress_path)
-        return len(rows)
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, model: Any, timesteps: int, state: dict[str, Any]) -> Path:
@@ -197,6 +208,11 @@ def _number(value: str) -> float:
         return math.nan
     number = float(value)
     return int(number) if number.is_integer() and "." not in value and "e" not in value else number
+
+
+def _cell(value: Any) -> Any:
+    """A value as a CSV cell: missing ones (a column an older lcer did not write) empty."""
+    return "" if value is None or (isinstance(value, float) and math.isnan(value)) else value
 
 
 def _atomic_write(path: Path, text: str) -> None:

@@ -177,9 +177,9 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str
             "epsilon": config.per_epsilon,
         }
     if kind == "her":
-        from stable_baselines3 import HerReplayBuffer
+        from lcer.buffers.shuffled import ShuffledHerReplayBuffer
 
-        return HerReplayBuffer, {
+        return ShuffledHerReplayBuffer, {
             "n_sampled_goal": config.n_sampled_goal,
             "goal_selection_strategy": "future",
         }
@@ -233,7 +233,7 @@ def buffer_capacity(config: RunConfig) -> int:
     store every transition with its ``n_sampled_goal`` relabeled copies)."""
     spec = config.agent_spec
     per_step = 1 + config.n_sampled_goal if spec.her and spec.mixup else 1
-    return min(config.buffer_size, config.steps * per_step)
+    return min(config.buffer_size, config.total_env_steps * per_step)
 
 
 def build_model(config: RunConfig, env: Any) -> Any:
@@ -290,11 +290,12 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"
         env = _normalized(env, config, None)
-    start_step, wall_offset, resumed_from = 0, 0.0, None
+    start_step, start_env_step, wall_offset, resumed_from = 0, 0, 0.0, None
     checkpoint = run.latest_checkpoint() if resume else None
     if checkpoint is not None:
         state = run.checkpoint_state(checkpoint)
         start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
+        start_env_step = int(state.get("env_steps", start_step + config.warmup_offset))
         resumed_from = start_step
         if config.normalize_observations:  # continue with the checkpoint's statistics
             env = _normalized(env.venv, config, checkpoint / VEC_NORMALIZE)
@@ -303,7 +304,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         if hasattr(model.replay_buffer, "flush_episodes"):  # HER mixup: close the episode
             model.replay_buffer.flush_episodes()
         # fresh env episode after the restart; seeded by step so a resume is reproducible
-        model.set_random_seed(config.seed + start_step)
+        model.set_random_seed(config.seed + start_env_step)
         run.restore_progress(start_step, state.get("row"))
     else:
         if resume:  # interrupted before its first checkpoint: start over
@@ -323,7 +324,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     try:
         with _sigterm_as_interrupt():
             model.learn(
-                total_timesteps=config.steps - start_step,
+                total_timesteps=config.total_env_steps - start_env_step,
                 callback=callbacks,
                 reset_num_timesteps=checkpoint is None,
                 log_interval=10,
@@ -331,7 +332,13 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         model.save(run.final_model_path)
         if model.get_vec_normalize_env() is not None:
             model.get_vec_normalize_env().save(run.path / VEC_NORMALIZE)
-        run.mark_finished({"timesteps": config.steps, "wall_time_s": callback.wall_time()})
+        run.mark_finished(
+            {
+                "timesteps": config.steps,
+                "env_steps": config.total_env_steps,
+                "wall_time_s": callback.wall_time(),
+            }
+        )
     finally:
         callback.close()
         env.close()
@@ -352,7 +359,11 @@ def _normalized(env: Any, config: RunConfig, stats: Path | None) -> Any:
 
 
 class RunCallback(BaseCallback):
-    """Evaluates, checkpoints and reports at exact env-step counts."""
+    """Evaluates, checkpoints and reports at exact step counts.
+
+    Steps are counted the thesis' way unless ``count_warmup``: step 0 is the end of the
+    random warm-up, and ``timesteps`` in ``progress.csv`` counts the policy's env steps
+    after it (``env_steps`` counts all of them)."""
 
     def __init__(
         self,
@@ -378,7 +389,7 @@ class RunCallback(BaseCallback):
         from tqdm.auto import tqdm
 
         self.bar = tqdm(
-            total=self.config.steps,
+            total=self.config.total_env_steps,
             initial=self.num_timesteps,
             unit="step",
             disable=None if self.show_progress else True,  # None: only on a terminal
@@ -389,8 +400,8 @@ class RunCallback(BaseCallback):
         self._rate_mark = (time.perf_counter(), self.num_timesteps, self.model._n_updates)
 
     def _on_step(self) -> bool:
-        step = self.num_timesteps
-        if step % self.config.eval_every == 0 or step == self.config.steps:
+        step = self.num_timesteps - self.config.warmup_offset
+        if step > 0 and (step % self.config.eval_every == 0 or step == self.config.steps):
             self._evaluate(step)
         if self.bar is not None:
             self.bar.update(step - self.bar.n)
@@ -424,6 +435,7 @@ class RunCallback(BaseCallback):
         buffer = self.model.replay_buffer
         row = {
             "timesteps": step,
+            "env_steps": int(self.num_timesteps),
             "wall_time_s": round(self.wall_time(), 3),
             "episodes": int(self.model._episode_num),
             "gradient_steps": int(self.model._n_updates),
@@ -439,7 +451,7 @@ class RunCallback(BaseCallback):
         self.logger.dump(step)
         if step % self.config.checkpoint_every == 0 or step == self.config.steps:
             # checkpoint first: a row on disk always has a checkpoint at or after it
-            state = {"wall_time_s": row["wall_time_s"], "row": row}
+            state = {"wall_time_s": row["wall_time_s"], "env_steps": row["env_steps"], "row": row}
             self.run.save_checkpoint(self.model, step, state)
         self.run.append_progress(row)
 

@@ -20,7 +20,10 @@ def first_coordinate_positive(obs, action, next_obs):
 
 
 def make(cls, buffer_size=400, n_envs=1, **kwargs):
+    """A buffer on the synthetic task; it updates from the first episode end on (no wait for
+    a first sample), so that tests can inspect the clusters after ``fill``."""
     kwargs.setdefault("termination_fn", first_coordinate_positive)
+    kwargs.setdefault("defer_first_fit", False)
     kwargs.setdefault("seed", 0)
     return cls(buffer_size, OBS_SPACE, ACT_SPACE, device="cpu", n_envs=n_envs, **kwargs)
 

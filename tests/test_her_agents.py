@@ -1,7 +1,6 @@
 """Goal-conditioned agents end to end: every HER agent (and flattened SAC) on FetchReach-v4
 with SBX and SB3, and every listed gymnasium-robotics task builds and steps."""
 
-import numpy as np
 import pytest
 
 from lcer.cli import main
@@ -26,6 +25,8 @@ TINY = [
     "--learning-starts",
     "100",
     "--eval-every",
+    "150",
+    "--checkpoint-every",
     "150",
     "--eval-episodes",
     "2",
@@ -91,13 +92,16 @@ def test_goal_agents_train_on_fetch_reach(tmp_path, framework, agent, extra):
     rows = run.read_progress()
     assert [r["timesteps"] for r in rows] == [150, 300]
     assert all(0.0 <= r["eval_success_rate"] <= 1.0 for r in rows)  # goal task: reported
-    # per episode (50 steps): trained after the episodes ending at 150, 200, 250 (the row at
-    # 300 is written before that episode's update); plain sac: one per step after step 100
-    assert rows[-1]["gradient_steps"] == (199 if agent == "sac" else 3 * 5)
+    # the 100-step warm-up is not counted: the rows are at env steps 250 and 400. Per
+    # episode (50 steps): trained after the episodes ending at env steps 150 ... 350 (the
+    # row at 400 is written before that episode's update); plain sac on a goal task trains
+    # her_gradient_steps (20) per episode, the thesis' "SAC" row
+    assert [r["env_steps"] for r in rows] == [250, 400]
+    assert rows[-1]["gradient_steps"] == 5 * (20 if agent == "sac" else 5)
     if agent.startswith("her-") and agent not in ("her-sac", "her-sac-nub5"):
         assert rows[-1]["cluster_updates"] > 0
-    if agent == "her-mbpo":  # model fits at steps 200 and 300, and a pool of rollouts
-        assert rows[-1]["cluster_updates"] == 2
+    if agent == "her-mbpo":  # model fits at env steps 200, 300 and 400
+        assert rows[-1]["cluster_updates"] == 3
 
 
 @pytest.mark.parametrize(
@@ -124,7 +128,8 @@ def test_her_presets_follow_table_b3():
     assert config.net_arch == [256, 256, 256] and config.gamma == 0.98
     block = resolve_config("HandManipulateBlock-v1", "her-sac-nub400")
     assert (block.gradient_steps, block.train_every) == (400, "episode")
-    assert np.isclose(resolve_config("HandManipulateBlock-v1", "her-lcer-rm").target_entropy, 0.01)
+    block = resolve_config("HandManipulateBlock-v1", "her-lcer-rm")  # fixed α 0.01
+    assert (block.target_entropy, block.ent_coef_init) == ("fixed", 0.01)
 
 
 def test_normalized_observations_are_checkpointed_and_resumed(tmp_path, capsys):

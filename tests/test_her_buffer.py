@@ -27,6 +27,7 @@ def sparse_reward(achieved, desired, info):
 def make(cls=HerLCERReplayBuffer, n_envs=1, buffer_size=2000, **kwargs):
     kwargs.setdefault("compute_reward", sparse_reward)
     kwargs.setdefault("seed", 0)
+    kwargs.setdefault("defer_first_fit", False)  # inspect clusters right after play()
     if cls is HerLCERReplayBuffer:
         kwargs.setdefault("n_clusters", 8)
     return cls(buffer_size, SPACE, ACTIONS, device="cpu", n_envs=n_envs, **kwargs)

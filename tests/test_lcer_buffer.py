@@ -313,3 +313,26 @@ def test_empty_clusters_with_duplicate_data(variant, backend):
         d = np.abs(obs[:, None] - points[None]).max(-1).min(1)
         np.testing.assert_allclose(d, 0.0, atol=1e-12)
         np.testing.assert_allclose(rew, np.abs(obs[:, None] - points[None]).max(-1).argmin(1))
+
+
+@pytest.mark.parametrize("variant", ["rm", "cc"])
+def test_the_first_fit_waits_for_the_first_sample(variant):
+    """No cluster update during the warm-up: one fit over all of it at the first sample()
+    (the first gradient step), then the per-episode schedule."""
+    buf = make(LCERReplayBuffer, variant=variant, n_clusters=6, defer_first_fit=True)
+    fill(buf, 200, episode_len=20)  # ten warm-up episodes
+    assert buf.n_cluster_updates == 0 and not buf.ready
+    samples = buf.sample(64)
+    assert buf.n_cluster_updates == 1 and buf.ready
+    assert buf.zscore.count == 200  # the one fit saw every warm-up transition
+    obs = as_numpy(samples)[0]
+    assert not np.isin(obs[:, 0], buf.observations[:200, 0, 0]).all()  # mixup, not raw rows
+    fill(buf, 20, episode_len=20, seed=1)
+    assert buf.n_cluster_updates == 2  # the per-episode schedule from then on
+
+
+def test_the_default_defers_and_an_old_pickle_never_does():
+    buf = LCERReplayBuffer(100, OBS_SPACE, ACT_SPACE, termination_fn=first_coordinate_positive)
+    assert buf.deferring
+    del buf.defer_first_fit, buf.sampled  # a buffer pickled before the option existed
+    assert not buf.deferring

@@ -1,5 +1,7 @@
 """Agent names (Table 5.1), the thesis tables as presets (B.2, B.3), and config resolution."""
 
+import json
+
 import pytest
 
 from lcer.config import RunConfig, resolve_config
@@ -98,7 +100,7 @@ def test_resolution_order_preset_then_file_then_flags(tmp_path):
     assert config.net_arch == [64, 64]
     assert config.gradient_steps == 20  # preset
     assert config.termination == "Hopper-v5"
-    assert config.checkpoint_every == config.eval_every == 5000
+    assert (config.eval_every, config.checkpoint_every) == (1000, 5000)  # preset
 
 
 def test_sac_agents_fix_their_schedule():
@@ -111,10 +113,13 @@ def test_sac_agents_fix_their_schedule():
 @pytest.mark.parametrize(
     "overrides,message",
     [
-        ({"steps": 900}, r"steps \(900\) must exceed learning_starts \(5000\)"),
+        (
+            {"steps": 900, "count_warmup": True},
+            r"steps \(900\) must exceed learning_starts \(5000\) when count_warmup",
+        ),
         ({"batch_size": 0}, "batch_size must be a positive integer"),
         ({"gamma": 1.5}, "gamma must lie in"),
-        ({"checkpoint_every": 7000}, "checkpoint_every .* multiple of eval_every"),
+        ({"checkpoint_every": 7500}, "checkpoint_every .* multiple of eval_every"),
         ({"framework": "tf"}, "framework must be one of"),
         ({"target_entropy": "high"}, "target_entropy must be a number, 'auto' or 'fixed'"),
     ],
@@ -198,3 +203,84 @@ def test_fixed_entropy_keeps_alpha_and_auto_learns_it(framework):
 
     assert alpha_after("fixed") == pytest.approx(0.05)
     assert not np.isclose(alpha_after(-1.0), 0.05, rtol=1e-3)
+
+
+# (env, warm-up, evaluation cadence, fixed α or None, normalized): the thesis' run protocol
+THESIS_PROTOCOL = [
+    ("InvertedPendulum-v5", 1000, 250, None, False),
+    ("Hopper-v5", 5000, 1000, None, False),
+    ("Walker2d-v5", 5000, 1000, None, False),
+    ("AntTruncated-v5", 5000, 1000, None, False),
+    ("HalfCheetah-v5", 5000, 1000, None, False),
+    ("FetchReach-v4", 500, 500, 0.2, False),
+    ("ShadowHandReach-v1", 500, 500, 0.01, True),
+    ("ShadowHandReachHard-v1", 500, 500, 0.01, True),
+    ("ShadowHandBlock-v1", 1000, 1000, 0.01, True),
+]
+
+
+@pytest.mark.parametrize("env,warmup,every,alpha,normalized", THESIS_PROTOCOL)
+def test_the_thesis_protocol_is_the_preset(env, warmup, every, alpha, normalized):
+    preset = env_preset(env)
+    assert preset["count_warmup"] is False  # steps count policy steps after the warm-up
+    assert (preset["learning_starts"], preset["eval_every"]) == (warmup, every)
+    assert preset["checkpoint_every"] % every == 0
+    assert all(c % every == 0 for c in preset["checkpoints"])
+    assert preset["normalize_observations"] is normalized
+    if alpha is None:
+        assert isinstance(preset["target_entropy"], float)  # learned α (Table B.2)
+    else:
+        assert (preset["target_entropy"], preset["ent_coef_init"]) == ("fixed", alpha)
+
+
+@pytest.mark.parametrize(
+    "agent,steps,every",
+    [
+        ("sac", 20, "episode"),  # the plain "SAC" row on goal tasks: 20 after each episode
+        ("sac-nub200", 200, "episode"),
+        ("her-sac", 20, "episode"),
+        ("her-sac-nub200", 200, "episode"),
+        ("her-lcer-rm", 200, "episode"),
+        ("her-nmer", 200, "episode"),
+        ("her-mbpo", 200, "episode"),
+    ],
+)
+def test_goal_task_update_schedules(agent, steps, every):
+    config = resolve_config("FetchReach-v4", agent)
+    assert (config.gradient_steps, config.train_every) == (steps, every)
+    assert (config.gamma, config.learning_rate, config.batch_size, config.tau) == (
+        0.98,
+        1e-3,
+        256,
+        0.005,
+    )
+    assert config.net_arch == [256, 256, 256] and config.n_sampled_goal == 4
+
+
+def test_block_steps_per_episode():
+    """The ShadowHand envs arrive with the next issue; their presets are here already."""
+    block = env_preset("ShadowHandBlock-v1")
+    assert (block["gradient_steps"], block["her_gradient_steps"]) == (400, 20)
+    assert env_preset("HandManipulateBlock-v1")["gradient_steps"] == 400
+
+
+def test_steps_count_after_the_warm_up():
+    config = resolve_config("Hopper-v5", "sac", {"steps": 30_000})
+    assert (config.warmup_offset, config.total_env_steps) == (5000, 35_000)
+    old = resolve_config("Hopper-v5", "sac", {"steps": 30_000, "count_warmup": True})
+    assert (old.warmup_offset, old.total_env_steps) == (0, 30_000)
+    assert resolve_config("Hopper-v5", "sac", {"steps": 100}).total_env_steps == 5100
+
+
+def test_a_config_written_before_the_protocol_keeps_counting_the_warm_up(tmp_path):
+    config = resolve_config("Hopper-v5", "sac", {"steps": 30_000})
+    data = json.loads(config.to_json())
+    del data["count_warmup"]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(data))
+    assert RunConfig.from_json_file(path).count_warmup is True
+
+
+def test_a_given_eval_cadence_moves_the_preset_checkpoint_cadence_onto_it():
+    config = resolve_config("Hopper-v5", "sac", {"eval_every": 3000})
+    assert config.checkpoint_every == 6000  # 5000 rounded up to a multiple of 3000

@@ -71,8 +71,12 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     # the thesis' own cells of Table 5.3 at 5k sit alongside
     assert (float(rm["thesis_mean"]), float(rm["thesis_iqr"])) == (903, 71)
     assert (float(sac["thesis_mean"]), float(sac["thesis_iqr"])) == (92, 12)
+    # EMA 0.75 per seed, by hand: seed 0: 10 -> 32.5 -> 99.375 -> 224.53 -> 393.40;
+    # seeds 1 and 2 likewise end at 483.67 and 326.88; their mean is the thesis' kind of cell
+    assert float(rm["mean_ema"]) == pytest.approx((393.3984375 + 483.671875 + 326.875) / 3)
     report = (tmp_path / "rep" / "report.md").read_text()
-    assert "| lcer-rm | 767 | 300 | 903 |" in report
+    assert "| lcer-rm | 401 | 767 | 300 | 903 |" in report
+    assert "Steps include the random warm-up" in report  # these configs predate the protocol
     assert "| sac | 92 (12) | 77 (14) | 948 (27) |" in report  # the thesis' full row
     assert "v5" in report and "v2" in report
     for name in ("learning_curves.png", "learning_curves.svg"):
@@ -84,7 +88,7 @@ def test_a_folder_without_suite_file_reports_every_run_at_its_last_step(tmp_path
     write_runs(tmp_path, suite=False)
     main(["report", str(tmp_path)])
     text = (tmp_path / "report" / "tables.md").read_text()
-    assert "| lcer-rm | 767 | 300 |\n" in text  # no thesis table named: no thesis column
+    assert "| lcer-rm | 401 | 767 | 300 |\n" in text  # no thesis table named: no thesis column
 
 
 def test_report_of_an_empty_folder_is_an_error(tmp_path, capsys):

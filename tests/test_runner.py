@@ -34,10 +34,10 @@ def test_jobs_run_in_parallel_and_a_rerun_reuses_them(tmp_path):
 
 def test_a_failing_job_is_reported_and_the_others_finish(tmp_path):
     good = TrainJob("InvertedPendulum-v5", "sac", 0, TINY)
-    bad = TrainJob("InvertedPendulum-v5", "sac", 1, {**TINY, "learning_starts": 500})
+    bad = TrainJob("InvertedPendulum-v5", "sac", 1, {**TINY, "batch_size": 0})
     outcomes = run_jobs([bad, good], tmp_path, workers=2)
     assert [o.ok for o in outcomes] == [False, True]
-    assert "steps (200) must exceed learning_starts (500)" in outcomes[0].error
+    assert "batch_size must be a positive integer, got 0" in outcomes[0].error
     assert outcomes[1].rows[-1]["timesteps"] == 200
 
 

@@ -21,6 +21,8 @@ TINY = [
     "100",
     "--eval-every",
     "100",
+    "--checkpoint-every",
+    "100",
     "--eval-episodes",
     "2",
     "--net-arch",
@@ -62,16 +64,17 @@ def _train(tmp_path, agent, *extra, env="InvertedPendulum-v5", name=None):
 def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra):
     run = _train(tmp_path, agent, *extra)
     rows = run.read_progress()
+    # the thesis' protocol: the 100 warm-up steps are played first and not counted
     assert [r["timesteps"] for r in rows] == [100, 200, 300]
-    assert rows[0]["gradient_steps"] == 0  # warm-up: random actions, no training
-    assert rows[-1]["gradient_steps"] > 0
+    assert [r["env_steps"] for r in rows] == [200, 300, 400]
+    assert rows[0]["gradient_steps"] > 0  # every counted step is a policy step
     config = run.config()
     if agent in ("sac-utd2", "per-utd2"):
-        assert rows[-1]["gradient_steps"] == 2 * (300 - 100 - 1)
+        assert rows[-1]["gradient_steps"] == 2 * (300 - 1)
     if agent.startswith("per"):  # priorities were written back; the policy plays
         assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0
-    if agent == "mbpo":  # model fits at 200 (after the warm-up) and 300, timed
-        assert rows[-1]["cluster_updates"] == 2 and rows[-1]["cluster_update_time_s"] > 0
+    if agent == "mbpo":  # model fits at env steps 200, 300 and 400 (after the warm-up), timed
+        assert rows[-1]["cluster_updates"] == 3 and rows[-1]["cluster_update_time_s"] > 0
     if agent.startswith("lcer") or agent == "nmer":
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2
@@ -135,6 +138,8 @@ def test_resume_after_a_killed_process(tmp_path, how):
         "1200",
         "--eval-every",
         "200",
+        "--checkpoint-every",
+        "200",
     ]
     process = subprocess.Popen(
         args,
@@ -177,7 +182,12 @@ def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
         (["--env", "Hoper-v5", "--agent", "sac"], "unknown environment id 'Hoper-v5'"),
         (["--env", "Hopper-v5", "--agent", "ppo"], "unknown agent 'ppo'"),
         (["--env", "Hopper-v5", "--agent", "sac", "--batch-size", "x"], "--batch-size"),
-        (["--env", "Hopper-v5", "--agent", "sac", "--steps", "10"], "must exceed"),
+        (["--env", "Hopper-v5", "--agent", "sac", "--steps", "0"], "steps must be a positive"),
+        (
+            ["--env", "Hopper-v5", "--agent", "sac", "--steps", "10", "--count-warmup", "true"],
+            "must exceed",
+        ),
+        (["--env", "Hopper-v5", "--agent", "sac", "--count-warmup", "x"], "--count-warmup"),
         (["--env", "Pendulum-v1", "--agent", "lcer-rm"], "--termination never"),
         (["--env", "CartPole-v1", "--agent", "sac"], "Discrete action space"),
         (["--env", "Hopper-v5"], "--env and --agent are required"),
@@ -286,3 +296,41 @@ def test_enjoy_prints_returns_and_records_video(tmp_path, capsys):
         episode_return = float(result.stdout.split("return ")[1].split()[0])
         assert len(frames) == int(episode_return) + 2
         assert frames[0].shape[2] == 3 and np.asarray(frames[0]).max() > 0
+
+
+def test_a_run_written_before_the_protocol_resumes_as_what_it_was(tmp_path, capsys):
+    """A run directory of an older lcer (no count_warmup in its config, no env_steps in its
+    progress.csv and checkpoint) keeps counting the warm-up inside its steps when resumed."""
+    import csv
+    import json
+    import shutil
+
+    from lcer.rundir import PROGRESS_COLUMNS
+
+    run = _train(tmp_path, "sac", "--count-warmup", "true", name="old")
+    assert [r["env_steps"] for r in run.read_progress()] == [100, 200, 300]
+    config = json.loads(run.config_path.read_text())
+    del config["count_warmup"]
+    run.config_path.write_text(json.dumps(config))
+    old_columns = [c for c in PROGRESS_COLUMNS if c != "env_steps"]
+    rows = run.read_progress()
+    with run.progress_path.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=old_columns, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)
+    for path in (run.final_model_path, run.state_path):
+        path.unlink()
+    shutil.rmtree(run.latest_checkpoint())  # the process died after the checkpoint at 200
+    state_path = run.latest_checkpoint() / "state.json"
+    state = json.loads(state_path.read_text())
+    del state["env_steps"], state["row"]["env_steps"]
+    state_path.write_text(json.dumps(state))
+
+    assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
+    assert "resumed from the checkpoint at step 200" in capsys.readouterr().out
+    assert run.config().count_warmup is True
+    rows = run.read_progress()
+    assert [r["timesteps"] for r in rows] == [100, 200, 300]
+    assert rows[0]["gradient_steps"] == 0  # still the old meaning: step 100 ends the warm-up
+    assert rows[-1]["env_steps"] == 300  # not 400: the warm-up stays inside the steps
+    assert run.progress_path.read_text().splitlines()[0] == ",".join(PROGRESS_COLUMNS)

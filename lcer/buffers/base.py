@@ -85,6 +85,10 @@ class MixupReplayBuffer(ReplayBuffer):
         draws it from numpy's global state, which SB3's ``seed=`` has already seeded.
     :param z_observation_columns: the observation columns that enter z-space with the
         action (``None``: all of them).
+    :param defer_first_fit: no cluster update before the first ``sample`` (the first
+        gradient step, at the end of the random warm-up); that call fits once over all the
+        warm-up data, as the thesis' code does, and the schedule above runs from then on.
+        ``False`` also updates at every warm-up episode end (work nothing samples from).
     """
 
     def __init__(
@@ -101,6 +105,7 @@ class MixupReplayBuffer(ReplayBuffer):
         update_every: int | None = None,
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
+        defer_first_fit: bool = True,
     ) -> None:
         for name, space in (
             ("observation_space", observation_space),
@@ -144,6 +149,8 @@ class MixupReplayBuffer(ReplayBuffer):
         self.action_high = action_space.high.astype(self.actions.dtype)
         self._pending_rows: list[int] = []
         self._since_update = 0
+        self.defer_first_fit = bool(defer_first_fit)
+        self.sampled = False  # whether sample() has been called (ends the deferral)
         self.n_cluster_updates = 0
         # seconds spent in cluster updates, and in labeling transitions as they are added
         self.cluster_update_time = 0.0
@@ -208,9 +215,17 @@ class MixupReplayBuffer(ReplayBuffer):
 
     def update_if_due(self, episode_end: bool) -> None:
         """The update schedule: at any episode end, and every ``update_every`` transitions."""
+        if self.deferring:
+            return
         due = self.update_every is not None and self._since_update >= self.update_every
         if episode_end or due:
             self.cluster_update()
+
+    @property
+    def deferring(self) -> bool:
+        """Whether updates wait for the first ``sample`` (buffers pickled before this option
+        existed have neither attribute and never defer)."""
+        return getattr(self, "defer_first_fit", False) and not getattr(self, "sampled", True)
 
     def extend(
         self,
@@ -268,6 +283,9 @@ class MixupReplayBuffer(ReplayBuffer):
         """
         if self.n_stored == 0:
             raise ValueError("sample: the buffer is empty")
+        if self.deferring:
+            self.sampled = True
+            self.cluster_update()  # the one fit over all warm-up data
         slots = self.rng.integers(0, self.n_stored, size=batch_size)
         if not self.ready:
             batch = self.gather(slots)

@@ -253,7 +253,7 @@ class GoalConditionedMixin:
                 self._store_episode(i)
                 flushed = True
         if flushed:
-            self.cluster_update()
+            self.update_if_due(episode_end=True)
 
     truncate_last_trajectory = flush_episodes  # SB3's name for it
 

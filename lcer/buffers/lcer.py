@@ -312,6 +312,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
+        defer_first_fit: bool = True,
         kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
         kmeans_max_iter: int = 5,
         relocate_fraction: float = 0.05,
@@ -376,6 +377,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
             update_every=update_every,
             seed=seed,
             z_observation_columns=z_observation_columns,
+            defer_first_fit=defer_first_fit,
         )
         self.variant, self.n_clusters, self.alpha = variant, int(n_clusters), float(alpha)
         capacity = self.buffer_size * self.n_envs

@@ -31,6 +31,7 @@ from stable_baselines3.common.type_aliases import DictReplayBufferSamples, Repla
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lcer.buffers.base import resolve_termination
+from lcer.buffers.shuffled import permute_rows
 from lcer.mbpo.dynamics import FitResult, GaussianEnsemble
 from lcer.termination import TerminationFn
 
@@ -288,12 +289,13 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
             v["done"],
             self._normalize_reward(v["reward"], env),
         )
-        return ReplayBufferSamples(
+        mixed = ReplayBufferSamples(
             *(
                 th.cat([getattr(real, name), self.to_torch(part)])
                 for name, part in zip(ReplayBufferSamples._fields[:5], virtual, strict=True)
             )
         )
+        return permute_rows(mixed, self.rng.permutation(batch_size))  # real rows not first
 
     def __getstate__(self) -> dict[str, Any]:
         return self._without_pool(self.__dict__.copy())
@@ -430,7 +432,7 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, HerReplayBuffer):
         obs = self._normalize_obs({k: v[k] for k in keys}, env)
         next_obs = self._normalize_obs({k: v[f"next_{k}"] for k in keys}, env)
         zeros = np.zeros((batch_size - n_real, 1), dtype=np.float32)
-        return DictReplayBufferSamples(
+        mixed = DictReplayBufferSamples(
             observations={k: th.cat([real.observations[k], self.to_torch(obs[k])]) for k in keys},
             actions=th.cat([real.actions, self.to_torch(v["action"])]),
             next_observations={
@@ -439,6 +441,7 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, HerReplayBuffer):
             dones=th.cat([real.dones, self.to_torch(zeros)]),
             rewards=th.cat([real.rewards, self.to_torch(self._normalize_reward(v["reward"], env))]),
         )
+        return permute_rows(mixed, self.rng.permutation(batch_size))  # real rows not first
 
     def __getstate__(self) -> dict[str, Any]:
         return self._without_pool(super().__getstate__())

@@ -42,6 +42,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
+        defer_first_fit: bool = True,
     ) -> None:
         if (
             isinstance(n_neighbors, bool)
@@ -65,6 +66,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
             update_every=update_every,
             seed=seed,
             z_observation_columns=z_observation_columns,
+            defer_first_fit=defer_first_fit,
         )
         self.n_neighbors, self.mixup_alpha, self.knn_backend = (
             int(n_neighbors),

@@ -152,12 +152,15 @@ class PrioritizedReplayBuffer(ReplayBuffer):
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
         """``batch_size`` slots, one from each of ``batch_size`` equal strata of the total
-        priority (lower variance than independent draws, same marginal P(i))."""
+        priority (lower variance than independent draws, same marginal P(i)), returned in
+        random order: the strata span the whole call, and every consecutive slice of it
+        (SBX's mini-batches) draws from all of the priority mass, not from one band."""
         if self.n_stored() == 0:
             raise ValueError("sample: the buffer is empty")
         total = self.tree.total
         edges = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
         slots = self.tree.find(np.minimum(edges, np.nextafter(total, 0)))
+        slots = slots[self.rng.permutation(batch_size)]
         probabilities = self.tree.leaves(slots) / total
         n = self.n_stored()
         smallest = self.tree.min / total  # the largest weight belongs to the least likely slot

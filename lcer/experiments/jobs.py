@@ -209,6 +209,7 @@ class ComputeTimeJob(Job):
             device="cpu",
             termination_fn=never_terminates,
             update_every=update_every,
+            defer_first_fit=False,  # the stream is never sampled: time every update
             seed=self.seed,
             **extra,
             **kwargs,

@@ -54,7 +54,7 @@ class Suite:
         return self.scales[scale]
 
     def jobs(self, scale: str) -> list[Job]:
-        """One job per (env, agent, seed), slowest agents first so the pool ends together."""
+        """One job per (env, agent, seed): seed by seed, slowest agents first in each."""
         chosen = self.scale(scale)
         steps, checkpoints = chosen["steps"], chosen["checkpoints"]
         settings = {**self.settings, **chosen.get("settings", {})}
@@ -73,7 +73,9 @@ class Suite:
                                 env, agent, seed, {**settings, "steps": steps}, tuple(checkpoints)
                             )
                         )
-        jobs.sort(key=lambda job: _cost_rank(job.agent))
+        # seed by seed (a half-finished suite has whole tables for its first seeds), and
+        # within a seed the slowest agents first, so that the pool's cores end together
+        jobs.sort(key=lambda job: (self.seeds.index(job.seed), _cost_rank(job.agent)))
         return jobs
 
     def check(self, scale: str) -> None:
@@ -93,6 +95,11 @@ class Suite:
                 "seeds": self.seeds,
                 "steps": self.scale(scale)["steps"],
                 "checkpoints": self.scale(scale)["checkpoints"],
+                "count_warmup": bool(
+                    {**self.settings, **self.scale(scale).get("settings", {})}.get(
+                        "count_warmup", False
+                    )
+                ),
                 "source": self.source,
             },
             indent=2,
@@ -220,7 +227,9 @@ def _list_of(data: dict[str, Any], key: str, kind: type, where: str) -> list[Any
 def check_same_suite(before: dict[str, Any], now: dict[str, Any], out: Path) -> None:
     """A results folder belongs to one suite at one scale; more envs, agents or seeds only
     add runs to it and are allowed (a suite grows as agents are added)."""
-    fixed = ("name", "kind", "scale", "steps", "checkpoints")
+    fixed = ("name", "kind", "scale", "steps", "checkpoints", "count_warmup")
+    # a folder written before the thesis' protocol counted the warm-up inside its steps
+    before = {"count_warmup": True, **before}
     changed = [key for key in fixed if before.get(key) != now[key]]
     if changed:
         raise ValueError(

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from lcer.reporting.stats import SMOOTHING, ema
 from lcer.rundir import RunDirectory
 
 Rows = list[dict[str, float]]
@@ -36,11 +37,21 @@ class RunRecord:
             return 100.0 * float(row["eval_success_rate"])
         return float(row["eval_mean"])
 
+    count_warmup: bool = False  # steps include the random warm-up (runs of lcer < 0.2)
+
     def at(self, timesteps: int) -> float | None:
         for row in self.rows:
             if int(row["timesteps"]) == timesteps:
                 return self.value(row)
         return None
+
+    def smoothed_at(self, timesteps: int, weight: float = SMOOTHING) -> float | None:
+        """The thesis' kind of number: the EMA of this run's curve (every evaluation row up
+        to ``timesteps``, in order; see :func:`lcer.reporting.stats.ema`) at that step."""
+        curve = [self.value(row) for row in self.rows if int(row["timesteps"]) <= timesteps]
+        if self.at(timesteps) is None:
+            return None
+        return float(ema(curve, weight)[-1])
 
 
 def collect_runs(folder: str | Path) -> list[RunRecord]:
@@ -58,6 +69,8 @@ def collect_runs(folder: str | Path) -> list[RunRecord]:
         run = RunDirectory(path)
         rows = run.read_progress()
         record = RunRecord(meta["env"], meta["agent"], int(meta["seed"]), kind, rows, path)
+        # a config without the key was written before the thesis' step counting
+        record.count_warmup = kind == "training" and bool(meta.get("count_warmup", True))
         state = run.finished_state() or {}
         if kind == "compute-time" and state.get("over_budget"):
             record.budget_s = float(meta.get("budget_s", math.nan))

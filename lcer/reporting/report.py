@@ -92,9 +92,15 @@ def _report_text(
             "",
             "μ: mean over seeds of each seed's evaluation (10 deterministic episodes: the mean "
             "return, or the success rate at episode end for goal tasks); IQR: q75 - q25 over "
-            "seeds. The figure smooths each seed's curve with an exponential moving average "
-            f"({SMOOTHING}) and draws the mean and the band between q25 and q75 over seeds; "
-            "the dots are the unsmoothed means (with few evaluations the average lags).",
+            "seeds. μ EMA: the thesis' kind of cell (Section 5.1), the mean over seeds of each "
+            f"seed's curve smoothed with an exponential moving average of factor {SMOOTHING} "
+            f"over its evaluation rows (s_0 = x_0, s_t = {SMOOTHING} s_(t-1) + "
+            f"{1 - SMOOTHING:g} x_t, as TensorBoard smooths, without its debiasing); it is "
+            "the number to compare with the thesis' μ. The figure draws the same smoothed "
+            "mean and the band between q25 and q75 over seeds; the dots are the unsmoothed "
+            "means.",
+            "",
+            _protocol_line(records),
         ]
     lines += ["", f"![figure]({figure})", ""]
     for table in tables:
@@ -103,6 +109,23 @@ def _report_text(
             lines += _thesis_only(table, table_id)
     lines += ["## Versions", "", VERSION_NOTE, ""]
     return "\n".join(lines)
+
+
+def _protocol_line(records: list[RunRecord]) -> str:
+    counted = {r.count_warmup for r in records if r.kind == "training"}
+    thesis = (
+        "Steps count the policy's env steps after the random warm-up, which is played "
+        "first and not counted (the thesis' protocol)."
+    )
+    older = (
+        "Steps include the random warm-up (runs written before the thesis' protocol: "
+        "a checkpoint has that many fewer learning steps than the thesis' cell)."
+    )
+    if counted == {False}:
+        return thesis
+    if counted == {True}:
+        return older
+    return "Mixed step counting: " + thesis + " Some runs: " + older
 
 
 def _thesis_only(table: Table, table_id: str) -> list[str]:

@@ -1,5 +1,6 @@
 """The thesis' table layout: per env and agent, μ and IQR over seeds at each checkpoint,
-with the thesis' value of the same cell alongside."""
+the EMA-smoothed μ (the thesis' kind of cell, compared with it) and the thesis' value of the
+same cell alongside."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import csv
 import io
 import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from lcer.reporting.collect import RunRecord
 from lcer.reporting.stats import mean_iqr
@@ -21,6 +24,7 @@ class Cell:
     thesis_mean: float
     thesis_iqr: float | None
     over_budget_s: float | None = None  # no value: every seed passed this budget before
+    smoothed: float = math.nan  # mean over seeds of each seed's EMA-smoothed curve there
 
     @property
     def measured(self) -> bool:
@@ -44,8 +48,10 @@ class Table:
             )
             for step in self.checkpoints
         }  # a thesis column only where the thesis has a cell at that step
+        smooth = self.metric != "seconds"
         head = ["agent"]
         for step in self.checkpoints:
+            head += [f"{_k(step)} μ EMA"] if smooth else []
             head += [f"{_k(step)} μ", f"{_k(step)} IQR"]
             head += [f"{_k(step)} thesis μ"] if with_thesis[step] else []
         lines = [
@@ -59,8 +65,10 @@ class Table:
             for step in self.checkpoints:
                 cell = self.cells.get((agent, step))
                 if cell is None:
-                    row += ["-"] * (3 if with_thesis[step] else 2)
+                    row += ["-"] * (2 + smooth + with_thesis[step])
                     continue
+                if smooth:
+                    row.append(_fmt(cell.smoothed, self.metric))
                 if cell.measured:
                     row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
                 else:
@@ -78,6 +86,7 @@ class Table:
                 "timesteps": step,
                 "metric": self.metric,
                 "mean": cell.mean,
+                "mean_ema": "" if math.isnan(cell.smoothed) else cell.smoothed,
                 "iqr": cell.iqr,
                 "seeds": cell.seeds,
                 "thesis_table": self.thesis_table,
@@ -105,6 +114,9 @@ def build_table(
             if values:
                 mean, iqr = mean_iqr(values)
                 cells[(agent, step)] = Cell(mean, iqr, len(values), thesis_mean, thesis_iqr)
+                if metric != "seconds":
+                    smoothed = [v for r in runs if (v := r.smoothed_at(step)) is not None]
+                    cells[(agent, step)].smoothed = float(np.mean(smoothed))
             elif runs and all(r.stopped_at is not None and r.stopped_at < step for r in runs):
                 budget = max(r.budget_s for r in runs if r.budget_s is not None)
                 cells[(agent, step)] = Cell(
@@ -115,7 +127,7 @@ def build_table(
 
 def tables_csv(tables: list[Table]) -> str:
     buffer = io.StringIO()
-    fields = ["env", "agent", "timesteps", "metric", "mean", "iqr", "seeds"]
+    fields = ["env", "agent", "timesteps", "metric", "mean", "mean_ema", "iqr", "seeds"]
     fields += ["thesis_table", "thesis_mean", "thesis_iqr", "over_budget_s"]
     writer = csv.DictWriter(buffer, fieldnames=fields)
     writer.writeheader()
