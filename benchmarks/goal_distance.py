@@ -5,7 +5,7 @@ goal at episode end does. For every finished run of ``--env`` under ``--runs`` (
 ``sample_efficiency.py`` layout), 20 deterministic episodes of its final policy, next to a
 uniform-random and an all-zero-action policy on the same reset seeds.
 
-    python benchmarks/goal_distance.py --env HandReach-v3
+    python benchmarks/goal_distance.py --env ShadowHandReach-v1
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ def final_distances(env, act, seeds) -> tuple[float, float, float]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--env", default="HandReach-v3")
+    parser.add_argument("--env", default="ShadowHandReach-v1")
     parser.add_argument("--runs", default=str(RESULTS / "runs" / "sbx"))
     parser.add_argument("--episodes", type=int, default=20)
     args = parser.parse_args()

@@ -12,11 +12,15 @@ ANT_TRUNCATED_ID = "AntTruncated-v5"
 
 
 def register_envs() -> None:
-    """Register ``AntTruncated-v5``: Ant-v5 without the 84 contact forces (27-dim obs).
+    """Register the thesis' ShadowHand tasks (:mod:`lcer.shadowhand`) and ``AntTruncated-v5``:
+    Ant-v5 without the 84 contact forces (27-dim obs).
 
     The thesis' AntTruncated-v2 drops ``cfrc_ext`` from the observation; v5 has a constructor
     flag for exactly that, so the task is Ant-v5 with ``include_cfrc_ext_in_observation=False``.
     """
+    from lcer.shadowhand import register_shadowhand_envs
+
+    register_shadowhand_envs()
     if ANT_TRUNCATED_ID in gym.registry:
         return
     ant = gym.spec("Ant-v5")

@@ -238,14 +238,18 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             "locomotion-hopper",
             "locomotion-ip",
             "robotics-block",
+            "robotics-block-mujoco",
             "robotics-fetch",
             "robotics-hand",
+            "robotics-hand-mujoco",
         ]
     )
     for name in names:
         suite = load_suite(name)
         assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
-        for env in suite.envs:
+        # gymnasium-robotics' hand tasks are other tasks: extra suites, no thesis table
+        assert (suite.table == "") == name.endswith("-mujoco"), name
+        for env in suite.envs if suite.table else []:
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
             thesis_agents = {k[2] for k in thesis_cells() if k[0] == suite.table}
             assert set(suite.agents) <= thesis_agents, name

@@ -14,9 +14,10 @@ THESIS_ENV = {
     "AntTruncated-v5": "AntTruncated",
     "HalfCheetah-v5": "HalfCheetah",
     "FetchReach-v4": "FetchReach",
-    "HandReach-v3": "ShadowHandReach",
-    "HandManipulateBlock-v1": "ShadowHandBlock",
-}
+    "ShadowHandReach-v1": "ShadowHandReach",
+    "ShadowHandReachHard-v1": "ShadowHandReachHard",
+    "ShadowHandBlock-v1": "ShadowHandBlock",
+}  # gymnasium-robotics' HandReach-v3, HandManipulateBlock-v1: other tasks, no cells
 
 
 @cache
