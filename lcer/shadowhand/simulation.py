@@ -189,8 +189,8 @@ class HandSimulation:
         """An RGB image through PyBullet's TinyRenderer (headless)."""
         p, kw = self.p, {"physicsClientId": self.client}
         view = p.computeViewMatrixFromYawPitchRoll(
-            cameraTargetPosition=[0.33, 0.02, 0.05],
-            distance=0.45,
+            cameraTargetPosition=[0.3, 0.02, 0.05],
+            distance=0.32,
             yaw=180.0,
             pitch=-40.0,
             roll=0.0,
