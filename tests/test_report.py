@@ -123,3 +123,13 @@ def test_compute_time_report_marks_methods_that_passed_their_budget(tmp_path):
     over = {(r["agent"], int(r["timesteps"])) for r in rows if r["over_budget_s"]}
     assert over == {("nmer", 20_000), ("mbpo-model", 10_000), ("mbpo-model", 20_000)}
     assert "3 runs" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def test_a_cell_with_fewer_seeds_says_how_many(tmp_path):
+    write_runs(tmp_path)
+    (tmp_path / "InvertedPendulum-v5_sac_s2" / "progress.csv").unlink()  # one seed unfinished
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep" / "tables.md").read_text()
+    assert "| agent | 5k μ EMA | 5k μ | 5k IQR | 5k seeds | 5k thesis μ |" in text
+    assert "| sac | " in text and " | 2 | 92 |" in text  # 2 of 3 seeds, then the thesis' μ
+    assert "| lcer-rm | 401 | 767 | 300 | 3 | 903 |" in text

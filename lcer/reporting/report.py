@@ -96,7 +96,9 @@ def _report_text(
             f"seed's curve smoothed with an exponential moving average of factor {SMOOTHING} "
             f"over its evaluation rows (s_0 = x_0, s_t = {SMOOTHING} s_(t-1) + "
             f"{1 - SMOOTHING:g} x_t, as TensorBoard smooths, without its debiasing); it is "
-            "the number to compare with the thesis' μ. The figure draws the same smoothed "
+            "the number to compare with the thesis' μ. A seeds column appears where some "
+            "cell rests on fewer seeds than the others (runs still going). The figure draws "
+            "the same smoothed "
             "mean and the band between q25 and q75 over seeds; the dots are the unsmoothed "
             "means.",
             "",

@@ -49,10 +49,16 @@ class Table:
             for step in self.checkpoints
         }  # a thesis column only where the thesis has a cell at that step
         smooth = self.metric != "seconds"
+        most = max((c.seeds for c in self.cells.values()), default=0)
+        partial = {  # a seeds column only where some cell has fewer seeds than the others
+            step: any(0 < c.seeds < most for (_, s), c in self.cells.items() if s == step)
+            for step in self.checkpoints
+        }
         head = ["agent"]
         for step in self.checkpoints:
             head += [f"{_k(step)} μ EMA"] if smooth else []
             head += [f"{_k(step)} μ", f"{_k(step)} IQR"]
+            head += [f"{_k(step)} seeds"] if partial[step] else []
             head += [f"{_k(step)} thesis μ"] if with_thesis[step] else []
         lines = [
             f"**{self.env}** ({unit[self.metric]}; thesis Table {self.thesis_table or '-'})",
@@ -65,7 +71,7 @@ class Table:
             for step in self.checkpoints:
                 cell = self.cells.get((agent, step))
                 if cell is None:
-                    row += ["-"] * (2 + smooth + with_thesis[step])
+                    row += ["-"] * (2 + smooth + partial[step] + with_thesis[step])
                     continue
                 if smooth:
                     row.append(_fmt(cell.smoothed, self.metric))
@@ -73,6 +79,8 @@ class Table:
                     row += [_fmt(cell.mean, self.metric), _fmt(cell.iqr, self.metric)]
                 else:
                     row += [f"> {cell.over_budget_s:g} (budget)", "-"]
+                if partial[step]:
+                    row.append(str(cell.seeds))
                 if with_thesis[step]:
                     row.append(_fmt(cell.thesis_mean, self.metric))
             lines.append("| " + " | ".join(row) + " |")
