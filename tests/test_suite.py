@@ -253,8 +253,11 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
             thesis_agents = {k[2] for k in thesis_cells() if k[0] == suite.table}
             assert set(suite.agents) <= thesis_agents, name
-        for scale in ("quick", "thesis"):
+        for scale in suite.scales:  # quick, thesis and (locomotion) first
             suite.check(scale)  # every run's configuration resolves
+        if name.startswith("locomotion-") and name != "locomotion-ip":
+            first = suite.scale("first")  # the thesis' first checkpoint as the budget
+            assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name
 
 
 def test_compute_time_job_times_a_fixed_update_schedule(tmp_path):
