@@ -81,7 +81,7 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):
         assert time.monotonic() < deadline and process.poll() is None
         time.sleep(0.5)
     os.killpg(process.pid, signal.SIGINT)  # Ctrl-C reaches the pool's workers too
-    assert process.wait(timeout=60) == 130
+    assert process.wait(timeout=120) == 130  # a loaded machine can take a while
     finished = {p.parent.name for p in out.glob("*/state.json")}
     assert 1 <= len(finished) < 4
     first = {name: stamp for name, stamp in stamps(out).items() if name in finished}

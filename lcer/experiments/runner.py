@@ -95,7 +95,8 @@ def run_jobs(
     cores = sorted(os.sched_getaffinity(0))
     workers = min(workers or len(cores), len(cores), max(len(todo), 1))
     context = mp.get_context("spawn")  # no inherited JAX / torch thread pools
-    queue = context.Manager().Queue()
+    manager = context.Manager()
+    queue = manager.Queue()
     for share in core_shares(cores, workers):
         queue.put(share)
     pool = ProcessPoolExecutor(
@@ -114,9 +115,16 @@ def run_jobs(
                 on_done(outcomes[i])
     except BaseException:
         # Ctrl-C / SIGTERM: stop the workers now; their runs resume from their checkpoints
-        for process in list(getattr(pool, "_processes", {}).values()):
+        processes = list(getattr(pool, "_processes", {}).values())
+        for process in processes:
             process.terminate()
+        for process in processes:  # gone now, so that exiting never waits on a worker
+            process.join(timeout=10)
+            if process.is_alive():
+                process.kill()
         pool.shutdown(wait=False, cancel_futures=True)
+        manager.shutdown()
         raise
     pool.shutdown()
+    manager.shutdown()
     return [outcome for outcome in outcomes if outcome is not None]
