@@ -12,7 +12,7 @@ from typing import NoReturn
 
 from lcer.config import add_config_arguments, overrides_from_args
 
-EXIT_USAGE, EXIT_INTERRUPTED = 2, 130
+EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -109,8 +109,17 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     except ValueError as exc:
         parser.error(str(exc))
     print(f"run directory: {run.path}", flush=True)
+    from lcer.buffers.finite import NonFiniteTransitionError
+
     try:
         result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
+    except NonFiniteTransitionError as exc:
+        print(
+            f"lcer train: error: {exc}. The run stopped; its checkpoints are intact "
+            f"(`lcer train --resume {run.path}` continues it)",
+            file=sys.stderr,
+        )
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print(
             f"\nlcer train: interrupted; continue with `lcer train --resume {run.path}`",

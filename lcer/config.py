@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lcer.buffers.finite import NONFINITE_POLICIES
 from lcer.envs import check_env_id
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
@@ -74,6 +75,10 @@ class RunConfig:
     eval_episodes: int = _opt("deterministic evaluation episodes")
     checkpoint_every: int = _opt("checkpoint model + buffer every this many steps")
     device: str = field(default="auto", metadata={"help": "torch/jax device (sb3: cpu, cuda)"})
+    nonfinite: str = field(
+        default="raise",
+        metadata={"help": "a transition with NaN or inf: 'raise' (stop) or 'skip' (drop, count)"},
+    )
     preset: str = field(default="", metadata={"help": "preset the defaults came from", "cli": 0})
     family: str = field(default="", metadata={"help": "locomotion or robotics", "cli": 0})
     thesis_checkpoints: list[int] = field(
@@ -229,6 +234,8 @@ def validate(config: RunConfig) -> None:
         )
     if config.framework not in FRAMEWORKS:
         raise ValueError(f"framework must be one of {FRAMEWORKS}, got {config.framework!r}")
+    if config.nonfinite not in NONFINITE_POLICIES:
+        raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):
         raise ValueError(f"train_every must be 'step' or 'episode', got {config.train_every!r}")
     if not (
@@ -294,7 +301,11 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             continue
         kind = _PARSERS.get(f.name) or _TYPES[str(f.type).split(" ")[0]]
         flag = "--" + f.name.replace("_", "-")
-        choices = {"framework": FRAMEWORKS, "train_every": ("step", "episode")}.get(f.name)
+        choices = {
+            "framework": FRAMEWORKS,
+            "train_every": ("step", "episode"),
+            "nonfinite": NONFINITE_POLICIES,
+        }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 
 

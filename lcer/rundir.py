@@ -35,6 +35,7 @@ PROGRESS_COLUMNS = [
     "gradient_steps",
     "cluster_updates",
     "cluster_update_time_s",
+    "nonfinite_skipped",  # transitions the buffer dropped for NaN or inf (nonfinite="skip")
     "eval_mean",
     "eval_std",
     "eval_median",

@@ -161,11 +161,19 @@ def agent_class(config: RunConfig) -> type:
     return TorchPERSAC
 
 
-def buffer_arguments(config: RunConfig, env: Any) -> tuple[type | None, dict[str, Any]]:
-    """The agent's replay buffer class and keyword arguments."""
+def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
+    """The agent's replay buffer class and keyword arguments (each checks its input for
+    NaN and inf under the run's ``nonfinite`` policy)."""
+    buffer_class, kwargs = _buffer_class_and_kwargs(config, env)
+    return buffer_class, {**kwargs, "nonfinite": config.nonfinite}
+
+
+def _buffer_class_and_kwargs(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
     kind = config.agent_spec.buffer
     if kind == "uniform":
-        return None, {}
+        from lcer.buffers.finite import FiniteReplayBuffer
+
+        return FiniteReplayBuffer, {}
     if kind in ("mbpo", "her-mbpo"):
         return _mbpo_buffer(config, env)
     if kind == "per":
@@ -441,6 +449,7 @@ class RunCallback(BaseCallback):
             "gradient_steps": int(self.model._n_updates),
             "cluster_updates": int(getattr(buffer, "n_cluster_updates", 0)),
             "cluster_update_time_s": round(float(getattr(buffer, "cluster_update_time", 0.0)), 4),
+            "nonfinite_skipped": int(getattr(buffer, "n_nonfinite_skipped", 0)),
             **summary,
         }
         self.last_eval = summary["eval_mean"]
@@ -448,6 +457,7 @@ class RunCallback(BaseCallback):
             if not np.isnan(value):
                 self.logger.record(f"eval/{key.removeprefix('eval_')}", value)
         self.logger.record("time/cluster_update_time_s", row["cluster_update_time_s"])
+        self.logger.record("buffer/nonfinite_skipped", row["nonfinite_skipped"])
         self.logger.dump(step)
         if step % self.config.checkpoint_every == 0 or step == self.config.steps:
             # checkpoint first: a row on disk always has a checkpoint at or after it

@@ -20,6 +20,7 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from lcer.buffers.finite import FiniteInputMixin, check_policy
 from lcer.buffers.mixup import Transitions
 from lcer.clustering import RunningZScore
 from lcer.termination import TerminationFn, termination_fn_for
@@ -73,7 +74,7 @@ def resolve_termination(
     return termination_fn
 
 
-class MixupReplayBuffer(ReplayBuffer):
+class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
     """An SB3 ``ReplayBuffer`` whose ``sample`` returns mixup-interpolated transitions.
 
     :param termination_fn: ``fn(obs, action, next_obs) -> bool array``, or a gymnasium env id
@@ -89,6 +90,8 @@ class MixupReplayBuffer(ReplayBuffer):
         gradient step, at the end of the random warm-up); that call fits once over all the
         warm-up data, as the thesis' code does, and the schedule above runs from then on.
         ``False`` also updates at every warm-up episode end (work nothing samples from).
+    :param nonfinite: ``"raise"`` (default) or ``"skip"`` a transition with NaN or inf
+        (:mod:`lcer.buffers.finite`).
     """
 
     def __init__(
@@ -106,7 +109,9 @@ class MixupReplayBuffer(ReplayBuffer):
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
+        nonfinite: str = "raise",
     ) -> None:
+        check_policy(nonfinite)
         for name, space in (
             ("observation_space", observation_space),
             ("action_space", action_space),
@@ -150,6 +155,7 @@ class MixupReplayBuffer(ReplayBuffer):
         self._pending_rows: list[int] = []
         self._since_update = 0
         self.defer_first_fit = bool(defer_first_fit)
+        self.nonfinite = nonfinite
         self.sampled = False  # whether sample() has been called (ends the deferral)
         self.n_cluster_updates = 0
         # seconds spent in cluster updates, and in labeling transitions as they are added
@@ -200,9 +206,10 @@ class MixupReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
-        row = self.pos
-        super().add(obs, next_obs, action, reward, done, infos)
-        self._record_insert(np.array([row]))
+        if self._admit_step(obs, next_obs, action, reward):
+            row = self.pos
+            super().add(obs, next_obs, action, reward, done, infos)
+            self._record_insert(np.array([row]))
         self.update_if_due(episode_end=bool(np.any(done)))
 
     def _record_insert(self, rows: np.ndarray) -> None:
@@ -244,7 +251,14 @@ class MixupReplayBuffer(ReplayBuffer):
         """
         if self.n_envs != 1:
             raise ValueError("extend: only single-env storage can take a block of transitions")
+        finite = self._finite_envs(obs, next_obs, actions, rewards, rows=len(obs))
+        if not finite.all():
+            self._count_skipped(int((~finite).sum()))
+            obs, next_obs, actions = obs[finite], next_obs[finite], actions[finite]
+            rewards, dones, timeouts = rewards[finite], dones[finite], timeouts[finite]
         n = len(obs)
+        if n == 0:
+            return
         keep = slice(max(0, n - self.buffer_size), n)
         start = self.pos + keep.start
         rows = (start + np.arange(n - keep.start)) % self.buffer_size

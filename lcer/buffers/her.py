@@ -229,8 +229,14 @@ class GoalConditionedMixin:
         actions = np.asarray(action).reshape(self.agent_n_envs, -1)
         rewards = np.asarray(reward, dtype=np.float32).reshape(-1)
         dones = np.asarray(done).reshape(-1)
+        finite = self._finite_envs(flat_obs, flat_next, actions, rewards)
         stored = False
         for i, episode in enumerate(self._episodes):
+            if not finite[i]:  # dropped; a step that ended the episode still ends it
+                self._count_skipped(1)
+                if dones[i]:
+                    stored = self._close_episode(i) or stored
+                continue
             episode.obs.append(flat_obs[i])
             episode.next_obs.append(flat_next[i])
             episode.actions.append(actions[i])
@@ -246,14 +252,18 @@ class GoalConditionedMixin:
     def flush_episodes(self) -> None:
         """Store the unfinished episodes as truncated (before the env restarts, e.g. on
         resume: their steps must not be relabeled with goals of the next episode)."""
-        flushed = False
-        for i, episode in enumerate(self._episodes):
-            if len(episode):
-                episode.dones[-1], episode.timeouts[-1] = True, True
-                self._store_episode(i)
-                flushed = True
-        if flushed:
+        flushed = [self._close_episode(i) for i in range(len(self._episodes))]
+        if any(flushed):
             self.update_if_due(episode_end=True)
+
+    def _close_episode(self, env_index: int) -> bool:
+        """Store env ``env_index``'s unfinished episode as truncated; whether it had steps."""
+        episode = self._episodes[env_index]
+        if not len(episode):
+            return False
+        episode.dones[-1], episode.timeouts[-1] = True, True
+        self._store_episode(env_index)
+        return True
 
     truncate_last_trajectory = flush_episodes  # SB3's name for it
 

@@ -313,6 +313,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
+        nonfinite: str = "raise",
         kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
         kmeans_max_iter: int = 5,
         relocate_fraction: float = 0.05,
@@ -378,6 +379,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
             seed=seed,
             z_observation_columns=z_observation_columns,
             defer_first_fit=defer_first_fit,
+            nonfinite=nonfinite,
         )
         self.variant, self.n_clusters, self.alpha = variant, int(n_clusters), float(alpha)
         capacity = self.buffer_size * self.n_envs

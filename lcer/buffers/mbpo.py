@@ -31,6 +31,7 @@ from stable_baselines3.common.type_aliases import DictReplayBufferSamples, Repla
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lcer.buffers.base import resolve_termination
+from lcer.buffers.finite import FiniteHerMixin, FiniteInputMixin, check_policy
 from lcer.buffers.shuffled import permute_rows
 from lcer.mbpo.dynamics import FitResult, GaussianEnsemble
 from lcer.termination import TerminationFn
@@ -62,11 +63,21 @@ class VirtualPool:
         self.fields = dict(fields)
         self.arrays = {name: np.zeros((capacity, dim), np.float32) for name, dim in fields.items()}
         self.capacity, self.pos, self.size = capacity, 0, 0
+        self.n_nonfinite = 0  # model rows dropped for NaN or inf
 
     def add(self, batch: dict[str, np.ndarray]) -> None:
+        """Store a batch of model rows; rows with NaN or inf (a diverged model) are dropped
+        and counted in ``n_nonfinite``."""
         n = len(next(iter(batch.values())))
         if n == 0 or self.capacity == 0:
             return
+        finite = np.ones(n, bool)
+        for name in self.fields:
+            finite &= np.isfinite(np.reshape(batch[name], (n, -1))).all(axis=1)
+        if not finite.all():
+            self.n_nonfinite = getattr(self, "n_nonfinite", 0) + int((~finite).sum())
+            batch = {name: np.reshape(batch[name], (n, -1))[finite] for name in self.fields}
+            n = int(finite.sum())
         keep = slice(max(0, n - self.capacity), n)
         rows = (self.pos + np.arange(n - keep.start)) % self.capacity
         for name, array in self.arrays.items():
@@ -178,7 +189,7 @@ class ModelRolloutMixin(ABC):
         """Add ``length``-step model rollouts to the pool; the number of rows added."""
 
 
-class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
+class MBPOReplayBuffer(ModelRolloutMixin, FiniteInputMixin, ReplayBuffer):
     """SB3 ``ReplayBuffer`` of real data plus MBPO's model-rollout pool.
 
     :param real_ratio: fraction of each mini-batch drawn from real data (0.05).
@@ -190,6 +201,8 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
     :param termination_fn: stops rollouts at terminal states: a gymnasium id with a known
         function, a callable, or ``None`` (the SB3/SBX agent's env id).
     :param ensemble_kwargs: for :class:`GaussianEnsemble` (members 7, elites 5, [200] x 5).
+    :param nonfinite: ``"raise"`` or ``"skip"`` a transition with NaN or inf
+        (:mod:`lcer.buffers.finite`).
     """
 
     def __init__(
@@ -211,9 +224,11 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
         termination_fn: str | TerminationFn | None = None,
         ensemble_kwargs: dict | None = None,
         seed: int | None = None,
+        nonfinite: str = "raise",
     ) -> None:
         if optimize_memory_usage:
             raise ValueError("optimize_memory_usage: not supported by MBPOReplayBuffer")
+        self.nonfinite = check_policy(nonfinite)
         super().__init__(
             buffer_size,
             observation_space,
@@ -239,6 +254,18 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
             seed=seed,
         )
         self.termination_fn = resolve_termination(termination_fn, observation_space)
+
+    def add(
+        self,
+        obs: np.ndarray,
+        next_obs: np.ndarray,
+        action: np.ndarray,
+        reward: np.ndarray,
+        done: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        if self._admit_step(obs, next_obs, action, reward):
+            super().add(obs, next_obs, action, reward, done, infos)
 
     def model_training_data(self) -> tuple[np.ndarray, ...]:
         upper = self.buffer_size if self.full else self.pos
@@ -301,12 +328,13 @@ class MBPOReplayBuffer(ModelRolloutMixin, ReplayBuffer):
         return self._without_pool(self.__dict__.copy())
 
 
-class HerMBPOReplayBuffer(ModelRolloutMixin, HerReplayBuffer):
+class HerMBPOReplayBuffer(ModelRolloutMixin, FiniteHerMixin, HerReplayBuffer):
     """SB3's ``HerReplayBuffer`` (real data, relabeled with ``n_sampled_goal`` as usual)
     plus MBPO rollouts: the model maps (observation, achieved goal, action) to their next
     values, the desired goal is carried along, the reward is ``compute_reward(ag', g)``,
     and rollouts never terminate (these tasks only truncate). Start states are real
-    transitions, a ``her_ratio`` share of them with hindsight goals."""
+    transitions, a ``her_ratio`` share of them with hindsight goals. ``nonfinite``: as for
+    :class:`MBPOReplayBuffer`."""
 
     def __init__(
         self,
@@ -330,7 +358,9 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, HerReplayBuffer):
         retain_epochs: int = 1,
         ensemble_kwargs: dict | None = None,
         seed: int | None = None,
+        nonfinite: str = "raise",
     ) -> None:
+        self.nonfinite = check_policy(nonfinite)
         super().__init__(
             buffer_size,
             observation_space,

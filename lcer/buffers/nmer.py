@@ -43,6 +43,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
+        nonfinite: str = "raise",
     ) -> None:
         if (
             isinstance(n_neighbors, bool)
@@ -67,6 +68,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
             seed=seed,
             z_observation_columns=z_observation_columns,
             defer_first_fit=defer_first_fit,
+            nonfinite=nonfinite,
         )
         self.n_neighbors, self.mixup_alpha, self.knn_backend = (
             int(n_neighbors),

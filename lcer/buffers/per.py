@@ -21,6 +21,8 @@ from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from lcer.buffers.finite import FiniteInputMixin, check_policy
+
 
 class SumTree:
     """A binary tree of sums (and minima) over ``capacity`` leaves, in flat arrays.
@@ -84,7 +86,7 @@ class SumTree:
         return node - self.leaf_start
 
 
-class PrioritizedReplayBuffer(ReplayBuffer):
+class PrioritizedReplayBuffer(FiniteInputMixin, ReplayBuffer):
     """SB3 ``ReplayBuffer`` with proportional prioritized sampling.
 
     :param alpha: priority exponent α (0: uniform).
@@ -92,6 +94,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
     :param epsilon: added to |δ| so that no transition's probability reaches zero.
     :param seed: seed of the buffer's own generator (``None``: from numpy's global state,
         which SB3's ``seed=`` has already seeded).
+    :param nonfinite: ``"raise"`` or ``"skip"`` a transition with NaN or inf
+        (:mod:`lcer.buffers.finite`).
     """
 
     def __init__(
@@ -108,7 +112,9 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         beta: float = 0.6,
         epsilon: float = 1e-6,
         seed: int | None = None,
+        nonfinite: str = "raise",
     ) -> None:
+        self.nonfinite = check_policy(nonfinite)
         for name, value, low in (("alpha", alpha, 0.0), ("beta", beta, 0.0)):
             if not isinstance(value, int | float) or value < low:
                 raise ValueError(f"{name} must be a number >= {low}, got {value!r}")
@@ -142,6 +148,8 @@ class PrioritizedReplayBuffer(ReplayBuffer):
         done: np.ndarray,
         infos: list[dict[str, Any]],
     ) -> None:
+        if not self._admit_step(obs, next_obs, action, reward):
+            return
         row = self.pos
         super().add(obs, next_obs, action, reward, done, infos)
         slots = row * self.n_envs + np.arange(self.n_envs)

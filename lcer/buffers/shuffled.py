@@ -17,6 +17,8 @@ from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.type_aliases import DictReplayBufferSamples, ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
+from lcer.buffers.finite import FiniteHerMixin, check_policy
+
 Samples = ReplayBufferSamples | DictReplayBufferSamples
 
 
@@ -34,7 +36,7 @@ def permute_rows(samples: Samples, order: np.ndarray) -> Samples:
     return type(samples)(*(take(value) for value in samples))
 
 
-class ShuffledHerReplayBuffer(HerReplayBuffer):
+class ShuffledHerReplayBuffer(FiniteHerMixin, HerReplayBuffer):
     """SB3's ``HerReplayBuffer`` whose ``sample`` returns its rows in random order.
 
     SB3 puts the real-goal rows first and the relabelled rows after them. That is harmless
@@ -43,7 +45,14 @@ class ShuffledHerReplayBuffer(HerReplayBuffer):
     0-3 held only real goals and 4-19 only relabelled ones. Use this class instead of
     ``HerReplayBuffer`` whenever an SBX agent samples from HER. The permutation comes from
     numpy's global generator, which SB3's ``seed=`` seeds, like the rest of SB3's sampling.
+
+    :param nonfinite: ``"raise"`` (default) or ``"skip"`` a transition with NaN or inf
+        (:mod:`lcer.buffers.finite`); the other arguments are ``HerReplayBuffer``'s.
     """
+
+    def __init__(self, *args: Any, nonfinite: str = "raise", **kwargs: Any) -> None:
+        self.nonfinite = check_policy(nonfinite)
+        super().__init__(*args, **kwargs)
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:
         samples = super().sample(batch_size, env=env)
