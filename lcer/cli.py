@@ -110,6 +110,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         parser.error(str(exc))
     print(f"run directory: {run.path}", flush=True)
     from lcer.buffers.finite import NonFiniteTransitionError
+    from lcer.rundir import CheckpointWriteError
+    from lcer.training import DamagedRunError
 
     try:
         result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
@@ -119,6 +121,9 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             f"(`lcer train --resume {run.path}` continues it)",
             file=sys.stderr,
         )
+        return EXIT_FAILED
+    except (DamagedRunError, CheckpointWriteError) as exc:
+        print(f"lcer train: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt:
         print(

@@ -9,15 +9,18 @@ Layout::
     RUN_DIR/model.zip            the final model (+ vecnormalize.pkl with normalize_observations)
     RUN_DIR/state.json           written when the run finished
 
-Writes are crash-safe: a checkpoint is built in a temporary folder and renamed into place,
-and an evaluation row is appended only after the checkpoint that follows it is complete (the
-checkpoint also carries the row), so every row in ``progress.csv`` survives a resume.
+Writes are crash-safe: a checkpoint is built in a temporary folder, made durable and renamed
+into place, and an evaluation row is appended only after the checkpoint that follows it is
+complete (the checkpoint also carries the row), so every row in ``progress.csv`` survives a
+resume. ``state.json`` records the size and SHA-256 of the checkpoint's other files; a resume
+checks them and falls back to the newest intact checkpoint (``lcer.training``).
 """
 
 from __future__ import annotations
 
 import csv
 import fcntl
+import hashlib
 import json
 import math
 import os
@@ -47,6 +50,10 @@ PROGRESS_COLUMNS = [
 ]
 KEEP_CHECKPOINTS = 2
 VEC_NORMALIZE = "vecnormalize.pkl"
+
+
+class CheckpointWriteError(OSError):
+    """A checkpoint could not be written (disk full, ...); the previous one is untouched."""
 
 
 class RunDirectory:
@@ -152,34 +159,93 @@ class RunDirectory:
 
     # ------------------------------------------------------------------ checkpoints
     def save_checkpoint(self, model: Any, timesteps: int, state: dict[str, Any]) -> Path:
-        """model + replay buffer + state, renamed into place only once complete."""
+        """model + replay buffer + state, renamed into place only once complete; state.json
+        records the size and SHA-256 of every other file, so that a resume can check them."""
         self.checkpoints_dir.mkdir(parents=True, exist_ok=True)
         final = self.checkpoints_dir / f"step_{timesteps:010d}"
         tmp = self.checkpoints_dir / f".tmp_step_{timesteps:010d}"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        model.save(tmp / "model.zip")
-        model.save_replay_buffer(tmp / "replay_buffer.pkl")
-        normalizer = model.get_vec_normalize_env()
-        if normalizer is not None:  # its running statistics belong to the model
-            normalizer.save(tmp / VEC_NORMALIZE)
-        _atomic_write(tmp / "state.json", json.dumps({**state, "timesteps": timesteps}) + "\n")
+        for stale in self.checkpoints_dir.glob(".tmp_step_*"):  # left by a killed save
+            shutil.rmtree(stale, ignore_errors=True)
+        try:
+            tmp.mkdir()
+            model.save(tmp / "model.zip")
+            model.save_replay_buffer(tmp / "replay_buffer.pkl")
+            normalizer = model.get_vec_normalize_env()
+            if normalizer is not None:  # its running statistics belong to the model
+                normalizer.save(tmp / VEC_NORMALIZE)
+            files = {path.name: file_digest(path) for path in sorted(tmp.iterdir())}
+            record = {**state, "timesteps": timesteps, "files": files}
+            _atomic_write(tmp / "state.json", json.dumps(record) + "\n", durable=True)
+            _fsync_directory(tmp, with_files=True)
+        except OSError as exc:  # disk full, quota, I/O error: the older checkpoints stay
+            shutil.rmtree(tmp, ignore_errors=True)
+            previous = self.latest_checkpoint()
+            kept = f"{previous.name} is intact" if previous else "there is no earlier one"
+            raise CheckpointWriteError(
+                f"could not write checkpoint {final.name} of {str(self.path)!r} "
+                f"({exc.strerror or exc}); {kept}: free the space, then "
+                f"`lcer train --resume {self.path}`"
+            ) from exc
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
+        _fsync_directory(self.checkpoints_dir)
         for old in self.checkpoints()[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
         return final
 
     def checkpoints(self) -> list[Path]:
-        """Complete checkpoints, oldest first."""
+        """Checkpoint folders, oldest first (damaged ones included: see
+        :meth:`checkpoint_problem`; a save killed half-way never has this name)."""
         if not self.checkpoints_dir.exists():
             return []
-        done = [p for p in self.checkpoints_dir.glob("step_*") if (p / "state.json").is_file()]
-        return sorted(done)
+        return sorted(p for p in self.checkpoints_dir.glob("step_*") if p.is_dir())
+
+    @staticmethod
+    def checkpoint_problem(checkpoint: Path) -> str | None:
+        """Why ``checkpoint`` cannot be trusted, in a few words; ``None`` if it is intact.
+
+        Checkpoints of lcer before the checksums have none to compare: their model and
+        buffer files must exist and be non-empty."""
+        try:
+            state = json.loads((checkpoint / "state.json").read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            return "state.json is missing"
+        except (OSError, ValueError) as exc:
+            return f"state.json is unreadable ({type(exc).__name__})"
+        files = state.get("files") if isinstance(state, dict) else None
+        if not isinstance(files, dict):
+            if not isinstance(state, dict) or "timesteps" not in state:
+                return "state.json has no step"
+            for name in ("model.zip", "replay_buffer.pkl"):
+                path = checkpoint / name
+                if not path.is_file() or path.stat().st_size == 0:
+                    return f"{name} is missing or empty"
+            return None
+        for name, expected in files.items():
+            path = checkpoint / name
+            if not path.is_file():
+                return f"{name} is missing"
+            size = path.stat().st_size
+            if size != expected.get("bytes"):
+                return f"{name} has {size} bytes, the checkpoint recorded {expected.get('bytes')}"
+            if file_digest(path)["sha256"] != expected.get("sha256"):
+                return f"{name} fails its SHA-256 check"
+        return None
+
+    def set_aside(self, checkpoint: Path) -> Path:
+        """Rename a damaged checkpoint out of the way (kept for inspection, never loaded,
+        never counted among the checkpoints that rotation keeps)."""
+        target = checkpoint.with_name(f"damaged_{checkpoint.name}")
+        shutil.rmtree(target, ignore_errors=True)
+        os.replace(checkpoint, target)
+        return target
 
     def latest_checkpoint(self) -> Path | None:
-        found = self.checkpoints()
-        return found[-1] if found else None
+        """The newest intact checkpoint."""
+        for checkpoint in reversed(self.checkpoints()):
+            if self.checkpoint_problem(checkpoint) is None:
+                return checkpoint
+        return None
 
     @staticmethod
     def checkpoint_state(checkpoint: Path) -> dict[str, Any]:
@@ -216,7 +282,33 @@ def _cell(value: Any) -> Any:
     return "" if value is None or (isinstance(value, float) and math.isnan(value)) else value
 
 
-def _atomic_write(path: Path, text: str) -> None:
+def _atomic_write(path: Path, text: str, durable: bool = False) -> None:
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text, encoding="utf-8")
+    with tmp.open("w", encoding="utf-8") as handle:
+        handle.write(text)
+        if durable:
+            handle.flush()
+            os.fsync(handle.fileno())
     os.replace(tmp, path)
+
+
+def file_digest(path: Path) -> dict[str, Any]:
+    """Size and SHA-256 of a file (read in 1 MiB blocks)."""
+    digest = hashlib.sha256()
+    with path.open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _fsync_directory(path: Path, with_files: bool = False) -> None:
+    """Make a folder's entries (and, ``with_files``, its files' contents) durable, so that
+    a power loss after the rename cannot leave a checkpoint with empty files."""
+    for child in path.iterdir() if with_files else ():
+        with child.open("rb") as handle:
+            os.fsync(handle.fileno())
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

@@ -8,6 +8,7 @@ evaluation, the checkpoints and the progress bar at exact step counts.
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -299,16 +300,14 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"
         env = _normalized(env, config, None)
     start_step, start_env_step, wall_offset, resumed_from = 0, 0, 0.0, None
-    checkpoint = run.latest_checkpoint() if resume else None
-    if checkpoint is not None:
+    loaded = _load_newest_intact_checkpoint(config, run, env, algorithm) if resume else None
+    checkpoint = None
+    if loaded is not None:
+        checkpoint, model, env = loaded
         state = run.checkpoint_state(checkpoint)
         start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
         start_env_step = int(state.get("env_steps", start_step + config.warmup_offset))
         resumed_from = start_step
-        if config.normalize_observations:  # continue with the checkpoint's statistics
-            env = _normalized(env.venv, config, checkpoint / VEC_NORMALIZE)
-        model = algorithm.load(checkpoint / "model.zip", env=env, device=config.device)
-        model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
         if hasattr(model.replay_buffer, "flush_episodes"):  # HER mixup: close the episode
             model.replay_buffer.flush_episodes()
         # fresh env episode after the restart; seeded by step so a resume is reproducible
@@ -353,6 +352,52 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         for eval_env in eval_envs:
             eval_env.close()
     return TrainResult(run.path, run.read_progress(), resumed_from=resumed_from)
+
+
+class DamagedRunError(ValueError):
+    """A run has checkpoints, and none of them is intact."""
+
+
+def _load_newest_intact_checkpoint(
+    config: RunConfig, run: RunDirectory, env: Any, algorithm: type
+) -> tuple[Path, Any, Any] | None:
+    """``(checkpoint, model, env)`` of the newest checkpoint that passes its checksums and
+    loads; ``None`` when the run has no checkpoint (it starts over).
+
+    Damaged checkpoints newer than the one used are renamed ``damaged_step_*`` (one line on
+    stderr says so), so that neither this resume nor the checkpoint rotation sees them
+    again. Without any intact checkpoint it is a ``DamagedRunError`` naming each problem.
+    """
+    damaged: list[tuple[Path, str]] = []
+    for checkpoint in reversed(run.checkpoints()):
+        problem = run.checkpoint_problem(checkpoint)
+        if problem is None:
+            try:
+                run_env = env
+                if config.normalize_observations:  # continue with the checkpoint's statistics
+                    run_env = _normalized(env.venv, config, checkpoint / VEC_NORMALIZE)
+                model = algorithm.load(checkpoint / "model.zip", env=run_env, device=config.device)
+                model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+            except Exception as exc:  # intact bytes that do not load (e.g. another version)
+                problem = f"it does not load ({type(exc).__name__}: {exc})"
+        if problem is not None:
+            damaged.append((checkpoint, problem))
+            continue
+        for bad, problem in damaged:
+            print(
+                f"lcer: checkpoint {bad.name} of {run.path} is damaged ({problem}); set aside "
+                f"as {run.set_aside(bad).name}, resuming from {checkpoint.name}",
+                file=sys.stderr,
+                flush=True,
+            )
+        return checkpoint, model, run_env
+    if damaged:
+        problems = "; ".join(f"{bad.name}: {problem}" for bad, problem in damaged)
+        raise DamagedRunError(
+            f"run directory {str(run.path)!r} has no intact checkpoint to resume from "
+            f"({problems}); start it again in a new --out or --name"
+        )
+    return None
 
 
 def _normalized(env: Any, config: RunConfig, stats: Path | None) -> Any:

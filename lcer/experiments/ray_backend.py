@@ -12,7 +12,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 from lcer.experiments.jobs import Job, Rows
-from lcer.experiments.runner import THREAD_VARIABLES, Outcome, execute, limit_threads
+from lcer.experiments.runner import (
+    THREAD_VARIABLES,
+    Outcome,
+    execute,
+    limit_threads,
+    record_failure,
+)
 
 
 def _task(job: Job, out: str, n_threads: int) -> tuple[Rows, str | None]:
@@ -95,6 +101,7 @@ def run_jobs_ray(
                 rows, error = ray.get(ready[0])
             except Exception as exc:
                 rows, error = [], f"ray task failed: {type(exc).__name__}: {exc}"
+            record_failure(out, jobs[i], error)  # the results folder is shared by the nodes
             outcomes[i] = Outcome(jobs[i], rows, error)
             if on_done is not None:
                 on_done(outcomes[i])

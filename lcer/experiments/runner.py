@@ -10,18 +10,29 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import signal
 import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
 from pathlib import Path
 from typing import Any
 
 from lcer.experiments.jobs import Job, Rows, TrainJob
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+ERROR_FILE = "error.txt"
 
-__all__ = ["Job", "Outcome", "TrainJob", "core_shares", "limit_threads", "run_jobs"]
+__all__ = [
+    "Job",
+    "Outcome",
+    "TrainJob",
+    "core_shares",
+    "death_message",
+    "limit_threads",
+    "record_failure",
+    "run_jobs",
+]
 
 
 @dataclass
@@ -66,10 +77,35 @@ def core_shares(cores: list[int], workers: int) -> list[list[int]]:
     return [cores[i::workers] for i in range(workers)]
 
 
-def _pin_worker(shares: Any) -> None:
-    share = shares.get()
+def _pin(share: list[int]) -> None:
     os.sched_setaffinity(0, set(share))
     limit_threads(len(share))
+
+
+def _job_process(job: Job, out: str, share: list[int], conn: Connection) -> None:
+    """A worker: pinned to ``share``, runs one job and sends back ``(rows, error)``."""
+    _pin(share)
+    conn.send(execute(job, out))
+    conn.close()
+
+
+def death_message(exitcode: int | None) -> str:
+    """Why a worker ended without sending its result."""
+    if exitcode is not None and exitcode < 0:
+        name = signal.Signals(-exitcode).name if -exitcode in signal.valid_signals() else "?"
+        cause = " (out of memory, or killed by hand)" if -exitcode == signal.SIGKILL else ""
+        return f"the worker process was killed by {name} (signal {-exitcode}){cause}"
+    return f"the worker process exited with code {exitcode} before reporting a result"
+
+
+def record_failure(out: str | Path, job: Job, error: str | None) -> None:
+    """``RUN_DIR/error.txt`` holds why the run's last attempt failed; a success removes it."""
+    path = Path(out) / job.name / ERROR_FILE
+    if error is None:
+        path.unlink(missing_ok=True)
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"{error}\n", encoding="utf-8")
 
 
 def run_jobs(
@@ -79,52 +115,64 @@ def run_jobs(
     on_done: Callable[[Outcome], None] | None = None,
 ) -> list[Outcome]:
     """Run ``jobs`` on ``workers`` pinned processes (default: one per usable core), finished
-    runs skipped; one ``Outcome`` per job, in the order of ``jobs``."""
+    runs skipped; one ``Outcome`` per job, in the order of ``jobs``.
+
+    Each job runs in a fresh process (spawned, so no JAX or torch thread pool is inherited).
+    A job that raises, and a worker that dies (SIGKILL, out of memory), fail that job alone:
+    its error goes into its ``Outcome`` and its run directory's ``error.txt``, and the other
+    jobs go on. A rerun resumes exactly the jobs that did not finish.
+    """
     names = [job.name for job in jobs]
     if len(set(names)) != len(names):
         raise ValueError("run_jobs: two jobs share a run directory name (env, agent, seed)")
     outcomes: list[Outcome | None] = [None] * len(jobs)
-    todo = []
+    pending = []
     for i, job in enumerate(jobs):
         if job.is_finished(out):
             outcomes[i] = Outcome(job, job.run(out), skipped=True)  # reads the rows only
             if on_done is not None:
                 on_done(outcomes[i])
         else:
-            todo.append(i)
+            pending.append(i)
     cores = sorted(os.sched_getaffinity(0))
-    workers = min(workers or len(cores), len(cores), max(len(todo), 1))
-    context = mp.get_context("spawn")  # no inherited JAX / torch thread pools
-    manager = context.Manager()
-    queue = manager.Queue()
-    for share in core_shares(cores, workers):
-        queue.put(share)
-    pool = ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_pin_worker, initargs=(queue,)
-    )
+    workers = min(workers or len(cores), len(cores), max(len(pending), 1))
+    free = core_shares(cores, workers)
+    context = mp.get_context("spawn")
+    running: dict[Connection, tuple[int, Any, list[int]]] = {}
     try:
-        futures = {pool.submit(execute, jobs[i], str(out)): i for i in todo}
-        for future in as_completed(futures):
-            i = futures[future]
-            try:
-                rows, error = future.result()
-            except Exception as exc:
-                rows, error = [], f"worker failed: {type(exc).__name__}: {exc}"
-            outcomes[i] = Outcome(jobs[i], rows, error)
-            if on_done is not None:
-                on_done(outcomes[i])
+        while pending or running:
+            while pending and free:
+                i, share = pending.pop(0), free.pop(0)
+                receiver, sender = context.Pipe(duplex=False)
+                process = context.Process(
+                    target=_job_process, args=(jobs[i], str(out), share, sender)
+                )
+                process.start()
+                sender.close()  # the child's end: EOF here once the child is gone
+                running[receiver] = (i, process, share)
+            for receiver in wait(list(running)):
+                i, process, share = running.pop(receiver)
+                try:
+                    rows, error = receiver.recv()
+                except (EOFError, OSError):
+                    process.join()
+                    rows, error = [], death_message(process.exitcode)
+                receiver.close()
+                process.join()
+                free.append(share)
+                record_failure(out, jobs[i], error)
+                outcomes[i] = Outcome(jobs[i], rows, error)
+                if on_done is not None:
+                    on_done(outcomes[i])
     except BaseException:
         # Ctrl-C / SIGTERM: stop the workers now; their runs resume from their checkpoints
-        processes = list(getattr(pool, "_processes", {}).values())
+        processes = [process for _, process, _ in running.values()]
         for process in processes:
             process.terminate()
         for process in processes:  # gone now, so that exiting never waits on a worker
             process.join(timeout=10)
             if process.is_alive():
                 process.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
-        manager.shutdown()
+                process.join()
         raise
-    pool.shutdown()
-    manager.shutdown()
     return [outcome for outcome in outcomes if outcome is not None]

@@ -19,8 +19,12 @@ Every key is checked; a bad one is a ``ValueError`` that names the file and the 
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 import tomllib
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -32,6 +36,7 @@ KINDS = ("training", "compute-time")
 TOP_KEYS = {"name", "table", "kind", "envs", "agents", "seeds", "settings", "scale"}
 SCALE_KEYS = {"steps", "checkpoints", "settings", "agents"}
 SUITE_FILE = "suite.json"
+SUITE_LOCK = ".suite.lock"
 
 
 @dataclass(frozen=True)
@@ -252,14 +257,56 @@ def run_suite(
 ) -> list[Any]:
     """Run every job of ``suite`` at ``scale`` into ``out`` (default ``results/NAME-SCALE``);
     the ``Outcome`` of each. Configurations are checked before the first run starts."""
-    from lcer.experiments.runner import run_jobs
-
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     suite.check(scale)
     out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
     out.mkdir(parents=True, exist_ok=True)
+    with exclusive_use(out):
+        return _run_suite_in(
+            suite, scale, out, workers, backend, address, cpus_per_run, gpus_per_run, log
+        )
+
+
+@contextmanager
+def exclusive_use(out: Path) -> Iterator[None]:
+    """One ``lcer suite run`` per results folder at a time: a second one refuses with one
+    line (the lock is the process's, so a killed suite never leaves the folder locked)."""
+    handle = (out / SUITE_LOCK).open("a+", encoding="utf-8")
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise ValueError(
+            f"results folder {str(out)!r} is in use by another `lcer suite run` ({holder}); "
+            "wait for it to end, or choose another --out"
+        ) from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"pid {os.getpid()}\n")
+    handle.flush()
+    try:
+        yield
+    finally:
+        handle.close()
+
+
+def _run_suite_in(
+    suite: Suite,
+    scale: str,
+    out: Path,
+    workers: int | None,
+    backend: str,
+    address: str | None,
+    cpus_per_run: int,
+    gpus_per_run: float,
+    log: Any,
+) -> list[Any]:
+    from lcer.experiments.runner import run_jobs
+
     recorded = out / SUITE_FILE
     described = suite.to_json(scale)
     if recorded.is_file():
