@@ -13,83 +13,88 @@ from functools import cache
 from importlib import resources
 from typing import Any, Literal
 
-BufferKind = Literal[
-    "uniform",
-    "per",
-    "mbpo",
-    "lcer-rm",
-    "lcer-cc",
-    "nmer",
-    "her",
-    "her-lcer-rm",
-    "her-lcer-cc",
-    "her-nmer",
-]
-TrainEvery = Literal["step", "episode"]
+from lcer.registry import BY_BUFFER, BY_NAME, ReplayMethod, agent_patterns
 
-MIXUP_AGENTS: tuple[str, ...] = ("lcer-rm", "lcer-cc", "nmer")
-AGENT_PATTERNS = (
-    "sac, sac-utd<N>, sac-nub<N>, per, per-utd<N>, mbpo, lcer-rm, lcer-cc, nmer, "
-    "her-sac, her-sac-nub<N>, her-lcer-rm, her-lcer-cc, her-nmer, her-mbpo"
-)
+TrainEvery = Literal["step", "episode"]
 
 
 @dataclass(frozen=True)
 class AgentSpec:
-    """What an agent name means: SAC plus a buffer plus an update schedule.
+    """What an agent name means: SAC plus a replay method's buffer plus an update schedule.
 
+    ``buffer`` is the buffer kind (``lcer.registry``: a method's flat or HER form);
     ``gradient_steps`` / ``train_every`` are ``None`` when the environment preset decides
     (the mixup agents use the UTD of Table B.2 or the per-episode steps of Table B.3).
     ``her`` agents take goal-conditioned (Dict) observations; the others a flat Box.
     """
 
     name: str
-    buffer: BufferKind
+    buffer: str
     gradient_steps: int | None
     train_every: TrainEvery | None
 
     @property
+    def method(self) -> ReplayMethod:
+        return BY_BUFFER[self.buffer]
+
+    @property
     def her(self) -> bool:
-        return self.buffer.startswith("her")
+        return self.buffer == self.method.her_buffer
 
     @property
     def mixup(self) -> bool:
-        return self.buffer not in ("uniform", "her", "per", "mbpo", "her-mbpo")
+        return self.method.mixup
 
     @property
     def needs_termination(self) -> bool:
         """Mixup and model rollouts on flat tasks build transitions the env never produced;
         their terminal flag comes from the task's termination function (goal tasks only
         truncate)."""
-        return (self.mixup or self.buffer == "mbpo") and not self.her
+        return (self.mixup or self.method.model_rollouts) and not self.her
+
+    @property
+    def buffer_class(self) -> str:
+        method = self.method
+        return (method.her_buffer_class if self.her else method.buffer_class) or ""
+
+    @property
+    def cost_rank(self) -> int:
+        """Suite order within a seed: model-based runs first (0), then the many-update runs
+        (1), the bare one-update names (``sac``, ``her-sac``, ``per``) last (2)."""
+        if self.method.model_rollouts:
+            return 0
+        bare = self.name in (self.method.name, f"her-{self.method.name}")
+        return 2 if bare and not self.mixup else 1
+
+
+_NAME = re.compile(r"(?P<her>her-)?(?P<root>[a-z][a-z0-9-]*?)(?:-(?P<kind>utd|nub)(?P<n>\d+))?")
 
 
 def parse_agent(name: str) -> AgentSpec:
-    """``"sac-utd20"`` -> SAC with 20 gradient steps per env step, and so on (Table 5.1)."""
+    """``"sac-utd20"`` -> SAC with 20 gradient steps per env step, and so on (Table 5.1);
+    the forms each replay method allows come from :mod:`lcer.registry`."""
     key = name.strip().lower()
-    if key in ("sac", "her-sac"):
-        if key == "sac":
-            return AgentSpec(key, "uniform", 1, "step")
-        return AgentSpec(key, "her", None, "episode")  # Table B.3's HER row decides
-    if key == "per":
-        return AgentSpec(key, "per", 1, "step")
-    if key in ("mbpo", "her-mbpo"):
-        return AgentSpec(key, key, None, None)  # the env preset's UTD / steps per episode
-    match = re.fullmatch(r"per-utd(\d+)", key)
-    if match:
-        if int(match.group(1)) < 1:
-            raise ValueError(f"agent {name!r}: the number of gradient steps must be at least 1")
-        return AgentSpec(key, "per", int(match.group(1)), "step")
-    match = re.fullmatch(r"(her-)?sac-(utd|nub)(\d+)", key)
-    if match and not (match.group(1) and match.group(2) == "utd"):
-        steps = int(match.group(3))
-        if steps < 1:
-            raise ValueError(f"agent {name!r}: the number of gradient steps must be at least 1")
-        every = "step" if match.group(2) == "utd" else "episode"
-        return AgentSpec(key, "her" if match.group(1) else "uniform", steps, every)
-    if key in MIXUP_AGENTS or key.removeprefix("her-") in MIXUP_AGENTS:
-        return AgentSpec(key, key, None, None)  # type: ignore[arg-type]
-    raise ValueError(f"unknown agent {name!r}; choose one of: {AGENT_PATTERNS}")
+    match = _NAME.fullmatch(key)
+    method = BY_NAME.get(match.group("root")) if match else None
+    if match is None or method is None:
+        raise ValueError(f"unknown agent {name!r}; choose one of: {agent_patterns()}")
+    her, kind = bool(match.group("her")), match.group("kind")
+    if her and method.her_buffer is None:
+        raise ValueError(f"agent {name!r}: {method.name} has no HER form")
+    if kind is None:
+        steps, every = method.her_default if her else method.default
+        return AgentSpec(key, method.her_buffer if her else method.buffer, steps, every)  # type: ignore[arg-type]
+    allowed = method.her_suffixes if her else method.suffixes
+    if kind not in allowed:
+        forms = ", ".join(f"-{s}<N>" for s in allowed) or "no schedule suffix"
+        raise ValueError(
+            f"unknown agent {name!r}: {match.group('her') or ''}{method.name} takes {forms}"
+        )
+    steps = int(match.group("n"))
+    if steps < 1:
+        raise ValueError(f"agent {name!r}: the number of gradient steps must be at least 1")
+    every = "step" if kind == "utd" else "episode"
+    return AgentSpec(key, method.her_buffer if her else method.buffer, steps, every)  # type: ignore[arg-type]
 
 
 @cache

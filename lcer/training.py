@@ -23,6 +23,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from lcer.config import RunConfig, resolve_config
 from lcer.envs import is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
+from lcer.registry import load
 from lcer.rundir import VEC_NORMALIZE, RunDirectory
 from lcer.termination import never_terminates, termination_fn_for
 
@@ -151,90 +152,18 @@ def sac_class(framework: str) -> type:
 
 def agent_class(config: RunConfig) -> type:
     """The run's SAC: the PER agents weight the critic loss and write priorities back."""
-    if config.agent_spec.buffer != "per":
-        return sac_class(config.framework)
-    if config.framework == "sbx":
-        from lcer.agents.per_sbx import PERSAC
-
-        return PERSAC
-    from lcer.agents.per_sb3 import TorchPERSAC
-
-    return TorchPERSAC
+    path = config.agent_spec.method.agent_classes.get(config.framework)
+    return load(path) if path else sac_class(config.framework)
 
 
 def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
-    """The agent's replay buffer class and keyword arguments (each checks its input for
-    NaN and inf under the run's ``nonfinite`` policy)."""
-    buffer_class, kwargs = _buffer_class_and_kwargs(config, env)
-    return buffer_class, {**kwargs, "nonfinite": config.nonfinite}
-
-
-def _buffer_class_and_kwargs(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
-    kind = config.agent_spec.buffer
-    if kind == "uniform":
-        from lcer.buffers.finite import FiniteReplayBuffer
-
-        return FiniteReplayBuffer, {}
-    if kind in ("mbpo", "her-mbpo"):
-        return _mbpo_buffer(config, env)
-    if kind == "per":
-        from lcer.buffers.per import PrioritizedReplayBuffer
-
-        return PrioritizedReplayBuffer, {
-            "alpha": config.per_alpha,
-            "beta": config.per_beta,
-            "epsilon": config.per_epsilon,
-        }
-    if kind == "her":
-        from lcer.buffers.shuffled import ShuffledHerReplayBuffer
-
-        return ShuffledHerReplayBuffer, {
-            "n_sampled_goal": config.n_sampled_goal,
-            "goal_selection_strategy": "future",
-        }
-    base = kind.removeprefix("her-")
-    kwargs: dict[str, Any] = {}
-    if kind.startswith("her-"):
-        from lcer.buffers.her import HerLCERReplayBuffer as LCERBuffer
-        from lcer.buffers.her import HerNMERReplayBuffer as NMERBuffer
-
-        kwargs["n_sampled_goal"] = config.n_sampled_goal
-    else:
-        from lcer.buffers.lcer import LCERReplayBuffer as LCERBuffer
-        from lcer.buffers.nmer import NMERReplayBuffer as NMERBuffer
-
+    """The agent's replay buffer class and keyword arguments, from its registry entry;
+    every buffer checks its input for NaN and inf under the run's ``nonfinite`` policy."""
+    spec = config.agent_spec
+    kwargs = spec.method.kwargs(config, spec.her)
+    if spec.needs_termination:
         kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
-    if base == "nmer":
-        return NMERBuffer, {**kwargs, "n_neighbors": config.n_neighbors}
-    kwargs.update(variant=base[-2:], n_clusters=config.n_clusters)
-    if base == "lcer-cc":
-        kwargs["alpha"] = config.alpha
-    return LCERBuffer, kwargs
-
-
-def _mbpo_buffer(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
-    from lcer.buffers.mbpo import HerMBPOReplayBuffer, MBPOReplayBuffer
-
-    min_epoch, max_epoch, min_length, max_length = config.mbpo_rollout
-    kwargs = {
-        "real_ratio": config.mbpo_real_ratio,
-        "rollout_samples": config.mbpo_rollout_samples,
-        "schedule": {
-            "min_epoch": min_epoch,
-            "max_epoch": max_epoch,
-            "min_length": min_length,
-            "max_length": max_length,
-        },
-        "epoch_length": config.mbpo_epoch_length,
-        "model_train_freq": config.mbpo_model_train_freq,
-        "retain_epochs": config.mbpo_retain_epochs,
-        "seed": config.seed,
-    }
-    if config.agent_spec.her:
-        kwargs.update(n_sampled_goal=config.n_sampled_goal, goal_selection_strategy="future")
-        return HerMBPOReplayBuffer, kwargs
-    kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
-    return MBPOReplayBuffer, kwargs
+    return load(spec.buffer_class), {**kwargs, "nonfinite": config.nonfinite}
 
 
 def buffer_capacity(config: RunConfig) -> int:
@@ -320,13 +249,12 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     callback = RunCallback(config, run, eval_envs, wall_offset, progress)
     callbacks: Any = callback
-    if config.agent_spec.buffer in ("mbpo", "her-mbpo"):
+    extra = config.agent_spec.method.callback
+    if extra is not None:  # MBPO's model fits and rollouts
         from stable_baselines3.common.callbacks import CallbackList
 
-        from lcer.mbpo.callback import MBPOCallback
-
         callbacks = CallbackList(
-            [MBPOCallback(start_after=max(config.learning_starts, 2)), callback]
+            [load(extra)(start_after=max(config.learning_starts, 2)), callback]
         )
     try:
         with _sigterm_as_interrupt():

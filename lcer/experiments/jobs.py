@@ -17,18 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from lcer.registry import COMPUTE_TIME_METHODS
+
 Rows = list[dict[str, float]]
 
-# compute-time methods: buffer class name and keywords (Table 5.11's rows)
-COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, str]]] = {
-    "lcer-cc-sklearn": ("lcer", {"variant": "cc", "minibatch_backend": "sklearn"}),
-    "lcer-cc": ("lcer", {"variant": "cc"}),
-    "lcer-rm-sklearn": ("lcer", {"variant": "rm", "kmeans_backend": "sklearn"}),
-    "lcer-rm": ("lcer", {"variant": "rm"}),
-    "nmer-sklearn": ("nmer", {"knn_backend": "sklearn"}),
-    "nmer": ("nmer", {"knn_backend": "faiss"}),
-    "mbpo-model": ("mbpo", {}),  # the model fit of MBPO on all data so far (no rollouts)
-}
+# compute-time methods (Table 5.11's rows): buffer family and keywords, from the registry
 COMPUTE_TIME_SETTINGS = ("budget_s", "update_every")
 
 
