@@ -1,6 +1,5 @@
 """The one interpolation step shared by LCER-RM, LCER-CC and NMER (pure functions)."""
 
-from __future__ import annotations
 
 from typing import NamedTuple
 
