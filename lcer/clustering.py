@@ -16,6 +16,8 @@ import scipy.sparse as sp
 from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
 from sklearn.neighbors import NearestNeighbors
 
+from lcer.seeding import child_seed
+
 KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
 MINIBATCH_BACKENDS = ("sculley", "sklearn")
 KNN_BACKENDS = ("faiss", "sklearn")
@@ -132,7 +134,7 @@ def initial_centers(x: np.ndarray, n_clusters: int, rng: np.random.Generator) ->
     """
     n_seed = min(len(x), 20 * n_clusters)
     sub = x[rng.choice(len(x), size=n_seed, replace=False)] if n_seed < len(x) else x
-    centers, _ = kmeans_plusplus(sub, n_clusters, random_state=int(rng.integers(2**31 - 1)))
+    centers, _ = kmeans_plusplus(sub, n_clusters, random_state=child_seed(rng))
     return _as_rows(centers)
 
 
@@ -252,7 +254,7 @@ class FaissKMeans:
             x.shape[1],
             self.n_clusters,
             niter=self.max_iter,
-            seed=int(rng.integers(2**31 - 1)),
+            seed=child_seed(rng),
             max_points_per_centroid=len(x) // self.n_clusters + 1,
             min_points_per_centroid=1,
             verbose=False,
@@ -276,7 +278,7 @@ class SklearnKMeans:
             n_init=1,
             max_iter=self.max_iter,
             tol=self.tol,
-            random_state=int(rng.integers(2**31 - 1)),
+            random_state=child_seed(rng),
         )
         km.fit(x)
         self.labels_ = km.labels_.astype(np.int64)
@@ -404,9 +406,7 @@ class SklearnMiniBatchKMeans(_OnlineKMeans):
         x = _as_rows(x)
         if self.model is None:
             self._check_first_batch(x)
-            self.model = MiniBatchKMeans(
-                self.n_clusters, n_init=1, random_state=int(rng.integers(2**31 - 1))
-            )
+            self.model = MiniBatchKMeans(self.n_clusters, n_init=1, random_state=child_seed(rng))
         self.model.partial_fit(x)
         return self.predict(x)
 

@@ -85,7 +85,7 @@ def test_every_slice_of_a_sample_is_a_fair_sample_of_the_whole(agent, env_id, ma
     if "mbpo" in agent:
         add_model_rows(buffer)
     if agent == "per":  # priorities that differ by slot, as after some training
-        slots = np.arange(buffer.n_stored())
+        slots = np.arange(buffer.n_stored)
         buffer.update_priorities(slots, np.random.default_rng(0).exponential(size=slots.size))
     samples = buffer.sample(BATCH * SLICES)
     values = marker(buffer, samples)

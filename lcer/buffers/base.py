@@ -23,6 +23,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 from lcer.buffers.finite import FiniteInputMixin, check_policy
 from lcer.buffers.mixup import Transitions
 from lcer.clustering import RunningZScore
+from lcer.seeding import buffer_seed
 from lcer.termination import TerminationFn, termination_fn_for
 
 
@@ -139,7 +140,7 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         self.termination_fn = resolve_termination(termination_fn, observation_space)
         self.update_every = update_every
         # SB3 seeds numpy's global state before building the buffer: inherit it
-        self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
+        self.seed = buffer_seed(seed)
         self.rng = np.random.default_rng(self.seed)
         obs_dim, act_dim = observation_space.shape[0], self.action_dim
         # the observation columns of z-space (all; the goal-conditioned buffers leave out the

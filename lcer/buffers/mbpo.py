@@ -34,6 +34,7 @@ from lcer.buffers.base import resolve_termination
 from lcer.buffers.finite import FiniteHerMixin, FiniteInputMixin, check_policy
 from lcer.buffers.shuffled import permute_rows
 from lcer.mbpo.dynamics import FitResult, GaussianEnsemble
+from lcer.seeding import buffer_seed
 from lcer.termination import TerminationFn
 
 PolicyFn = Any  # fn(obs batch) -> action batch (the current stochastic policy)
@@ -135,7 +136,7 @@ class ModelRolloutMixin(ABC):
         self.real_ratio, self.rollout_samples = float(real_ratio), rollout_samples
         self.epoch_length, self.model_train_freq = epoch_length, model_train_freq
         self.retain_epochs = retain_epochs
-        self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
+        self.seed = buffer_seed(seed)
         self.rng = np.random.default_rng(self.seed)
         self.ensemble = GaussianEnsemble(
             state_dim, act_dim, seed=self.seed, **(ensemble_kwargs or {})
@@ -164,6 +165,11 @@ class ModelRolloutMixin(ABC):
         if self.pool.size == 0:
             return batch_size
         return max(1, round(batch_size * self.real_ratio))
+
+    @property
+    def n_stored(self) -> int:
+        """Number of real transitions (all envs) currently stored."""
+        return self.size() * self.n_envs  # type: ignore[attr-defined]
 
     @property
     def n_cluster_updates(self) -> int:

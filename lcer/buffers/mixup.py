@@ -1,6 +1,5 @@
 """The one interpolation step shared by LCER-RM, LCER-CC and NMER (pure functions)."""
 
-
 from typing import NamedTuple
 
 import numpy as np

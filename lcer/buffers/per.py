@@ -22,6 +22,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 from stable_baselines3.common.vec_env import VecNormalize
 
 from lcer.buffers.finite import FiniteInputMixin, check_policy
+from lcer.seeding import buffer_seed
 
 
 class SumTree:
@@ -134,7 +135,7 @@ class PrioritizedReplayBuffer(FiniteInputMixin, ReplayBuffer):
         self.alpha, self.beta, self.epsilon = float(alpha), float(beta), float(epsilon)
         self.tree = SumTree(self.buffer_size * self.n_envs)
         self.max_priority = 1.0  # of |δ| + ε, before the exponent
-        self.seed = int(np.random.randint(2**31 - 1)) if seed is None else int(seed)  # noqa: NPY002
+        self.seed = buffer_seed(seed)
         self.rng = np.random.default_rng(self.seed)
         self.last_indices = np.zeros(0, dtype=np.int64)
         self.last_weights = np.zeros(0, dtype=np.float32)
@@ -155,7 +156,10 @@ class PrioritizedReplayBuffer(FiniteInputMixin, ReplayBuffer):
         slots = row * self.n_envs + np.arange(self.n_envs)
         self.tree.update(slots, np.full(self.n_envs, self.max_priority**self.alpha))
 
+    @property
     def n_stored(self) -> int:
+        """Number of transitions (all envs) currently stored (the name every lcer buffer
+        uses; SB3's ``size()`` counts rows)."""
         return (self.buffer_size if self.full else self.pos) * self.n_envs
 
     def sample(self, batch_size: int, env: VecNormalize | None = None) -> ReplayBufferSamples:
@@ -163,14 +167,14 @@ class PrioritizedReplayBuffer(FiniteInputMixin, ReplayBuffer):
         priority (lower variance than independent draws, same marginal P(i)), returned in
         random order: the strata span the whole call, and every consecutive slice of it
         (SBX's mini-batches) draws from all of the priority mass, not from one band."""
-        if self.n_stored() == 0:
+        if self.n_stored == 0:
             raise ValueError("sample: the buffer is empty")
         total = self.tree.total
         edges = (np.arange(batch_size) + self.rng.random(batch_size)) * (total / batch_size)
         slots = self.tree.find(np.minimum(edges, np.nextafter(total, 0)))
         slots = slots[self.rng.permutation(batch_size)]
         probabilities = self.tree.leaves(slots) / total
-        n = self.n_stored()
+        n = self.n_stored
         smallest = self.tree.min / total  # the largest weight belongs to the least likely slot
         weights = (n * probabilities) ** -self.beta / (n * smallest) ** -self.beta
         self.last_indices = slots

@@ -33,7 +33,7 @@ class MBPOCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         buffer: ModelRolloutMixin = self.model.replay_buffer
-        stored = buffer.size() * buffer.n_envs
+        stored = buffer.n_stored
         if stored < self.start_after:
             return True
         due = self.num_timesteps % buffer.model_train_freq == 0
