@@ -76,3 +76,40 @@ def test_compute_time_methods_come_from_the_entries():
 
 def test_the_readme_agent_table_is_the_registry():
     assert agent_table() in README.read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize(
+    "agent,env", [("her-lcer-rm", GOAL), ("her-nmer", GOAL), ("lcer-cc", FLAT)]
+)
+def test_lcer_train_hands_every_buffer_its_env_and_never_walks_the_stack(
+    tmp_path, monkeypatch, agent, env
+):
+    import lcer.buffers.base
+    import lcer.buffers.her
+
+    def no_walk(*args, **kwargs):
+        raise AssertionError("lcer train let a buffer walk the stack for its env")
+
+    monkeypatch.setattr(lcer.buffers.base, "discover_agent_env_spec", no_walk)
+    monkeypatch.setattr(lcer.buffers.her, "discover_agent_env_spec", no_walk)
+    settings = {**TINY, "gradient_steps": 2}
+    result = train(env, agent, steps=100, out=tmp_path, progress=False, **settings)
+    assert [r["timesteps"] for r in result.rows] == [100]
+
+
+def test_a_bare_agent_still_finds_its_env_on_the_stack():
+    """The documented fallback: ``replay_buffer_class=`` alone, as in SB3's own examples."""
+    from stable_baselines3 import SAC
+
+    from lcer import HerLCERReplayBuffer, LCERReplayBuffer
+
+    model = SAC(
+        "MultiInputPolicy",
+        GOAL,
+        replay_buffer_class=HerLCERReplayBuffer,
+        replay_buffer_kwargs={"n_clusters": 5},
+        buffer_size=1000,
+    )
+    assert model.replay_buffer.reward_spec.id == GOAL
+    model = SAC("MlpPolicy", "Hopper-v5", replay_buffer_class=LCERReplayBuffer, buffer_size=1000)
+    assert model.replay_buffer.termination_fn.__name__ == "hopper"
