@@ -163,8 +163,8 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]
     kwargs = spec.method.kwargs(config, spec.her)
     if spec.needs_termination:
         kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
-    if spec.her and spec.mixup:  # the task's compute_reward, given, not found on the stack
-        kwargs["env"] = env
+    if spec.her and spec.mixup:  # the task's compute_reward, by id (model.zip stores it)
+        kwargs["env"] = config.env
     return load(spec.buffer_class), {**kwargs, "nonfinite": config.nonfinite}
 
 
