@@ -455,7 +455,8 @@ NAN_ENV = "lcer-tests/NaNPendulum-v0"
 
 
 @pytest.fixture
-def nan_env():
+def nan_env(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the NaN actions to ./MUJOCO_LOG.TXT
     gym.register(NAN_ENV, entry_point=NaNEveryFiftySteps, max_episode_steps=1000)
     NaNEveryFiftySteps.steps = 0
     yield NAN_ENV
