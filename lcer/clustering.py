@@ -28,6 +28,31 @@ _AUTO_FAISS_MIN_ROWS = 16_384
 _CHUNK_ENTRIES = 1 << 22
 
 
+def merge_moments(
+    count: np.ndarray,
+    mean: np.ndarray,
+    m2: np.ndarray,
+    n_b: np.ndarray,
+    mean_b: np.ndarray,
+    m2_b: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Chan et al.'s parallel merge of running (count, mean, M2) with a batch's.
+
+    Vectorized over a leading axis: ``count`` and ``n_b`` are scalars (one stream, the
+    z-score) or one per row of ``mean`` (LCER-CC's clusters); a row whose batch is empty
+    keeps its statistics. SB3's ``RunningMeanStd`` merges one stream only.
+    """
+    n = count + n_b
+    hit = n_b > 0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        w_new = np.where(hit, n_b / np.maximum(n, 1), 0.0)
+        w_cross = np.where(hit, count * n_b / np.maximum(n, 1), 0.0)
+    if np.ndim(w_new):
+        w_new, w_cross = w_new[:, None], w_cross[:, None]
+    delta = mean_b - mean
+    return n, mean + delta * w_new, m2 + (m2_b + delta**2 * w_cross)
+
+
 class RunningZScore:
     """Running mean and std, merged batch by batch (Chan et al.'s parallel update).
 
@@ -48,11 +73,10 @@ class RunningZScore:
         x = np.asarray(x, dtype=np.float64).reshape(n_b, -1)
         mean_b = x.mean(axis=0)
         m2_b = ((x - mean_b) ** 2).sum(axis=0)
-        n = self.count + n_b
-        delta = mean_b - self.mean
-        self.mean = self.mean + delta * (n_b / n)
-        self.m2 = self.m2 + m2_b + delta**2 * (self.count * n_b / n)
-        self.count = n
+        count, self.mean, self.m2 = merge_moments(
+            np.int64(self.count), self.mean, self.m2, np.int64(n_b), mean_b, m2_b
+        )
+        self.count = int(count)
 
     @property
     def std(self) -> np.ndarray:

@@ -21,6 +21,7 @@ from lcer.clustering import (
     cluster_sums,
     make_kmeans,
     make_minibatch_kmeans,
+    merge_moments,
     nearest_center,
 )
 from lcer.termination import TerminationFn
@@ -228,14 +229,10 @@ class ClusterCenterStats:
         mean_b = np.zeros_like(self.mean)
         mean_b[hit] = cluster_sums(x, labels, self.n_clusters)[hit] / m[hit, None]
         m2_b = cluster_sums((x - mean_b[labels]) ** 2, labels, self.n_clusters)
-        n = self.count + m
-        delta = mean_b - self.mean
-        with np.errstate(invalid="ignore", divide="ignore"):
-            w_new = np.where(hit, m / np.maximum(n, 1), 0.0)[:, None]
-            w_cross = np.where(hit, self.count * m / np.maximum(n, 1), 0.0)[:, None]
-        self.mean += delta * w_new
-        self.m2 += m2_b + delta**2 * w_cross
-        self.count = n
+        self.count, self.mean, self.m2 = merge_moments(
+            self.count, self.mean, self.m2, m, mean_b, m2_b
+        )
+        n = self.count
         # float32 sampling tables: mean and alpha * sigma per cluster (Eq. 4.3)
         self.mean32 = self.mean.astype(np.float32)
         self.noise_scale = (self.alpha * np.sqrt(self.m2 / np.maximum(n, 1)[:, None])).astype(
