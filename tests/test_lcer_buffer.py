@@ -285,14 +285,8 @@ def test_sample_cost_per_transition_does_not_grow_with_call_size(variant):
 @pytest.mark.parametrize("backend", ["faiss", "lloyd", "sklearn"])
 def test_empty_clusters_with_duplicate_data(variant, backend):
     """Three distinct transitions, ten clusters: most clusters stay empty, sampling works."""
-    buf = make(
-        LCERReplayBuffer,
-        variant=variant,
-        n_clusters=10,
-        buffer_size=60,
-        kmeans_backend=backend,
-        minibatch_backend="sculley",
-    )
+    own = {"kmeans_backend": backend} if variant == "rm" else {"minibatch_backend": "sculley"}
+    buf = make(LCERReplayBuffer, variant=variant, n_clusters=10, buffer_size=60, **own)
     points = np.array([[0.0, 0.0, 0.0], [3.0, 0.0, 0.0], [0.0, 3.0, 0.0]])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # scikit-learn warns about duplicate points
@@ -336,3 +330,20 @@ def test_the_default_defers_and_an_old_pickle_never_does():
     assert buf.deferring
     del buf.defer_first_fit, buf.sampled  # a buffer pickled before the option existed
     assert not buf.deferring
+
+
+@pytest.mark.parametrize(
+    "variant,keyword,value",
+    [
+        ("rm", "alpha", 0.5),
+        ("rm", "label_mode", "predict"),
+        ("rm", "minibatch_backend", "sklearn"),
+        ("cc", "kmeans_backend", "faiss"),
+        ("cc", "max_fit_samples", 10),
+        ("cc", "relocate_fraction", 0.1),
+    ],
+)
+def test_a_keyword_of_the_other_variant_is_refused_by_name(variant, keyword, value):
+    with pytest.raises(ValueError, match=rf"{keyword} applies to variant='\w\w' only"):
+        make(LCERReplayBuffer, variant=variant, **{keyword: value})
+    make(LCERReplayBuffer, variant="cc" if variant == "rm" else "rm", **{keyword: value})

@@ -264,6 +264,22 @@ class ClusterCenterStats:
         return out._replace(actions=actions)
 
 
+# the keywords each variant owns (any other variant's is a ValueError) and their defaults
+VARIANT_KEYWORDS = {
+    "rm": ("max_fit_samples", "kmeans_backend", "kmeans_max_iter", "relocate_fraction"),
+    "cc": ("alpha", "minibatch_backend", "label_mode"),
+}
+VARIANT_DEFAULTS: dict[str, object] = {
+    "alpha": 0.01,
+    "max_fit_samples": 100_000,
+    "kmeans_backend": DEFAULT_KMEANS_BACKEND,
+    "kmeans_max_iter": 5,
+    "relocate_fraction": 0.05,
+    "minibatch_backend": "sculley",
+    "label_mode": "stored",
+}
+
+
 class LCERReplayBuffer(MixupReplayBuffer):
     """Local Cluster Experience Replay for SB3 and SBX off-policy agents.
 
@@ -287,8 +303,10 @@ class LCERReplayBuffer(MixupReplayBuffer):
     :param assign_backend: nearest-center search: ``"auto"`` (numpy matmul for small batches,
         faiss above 16 384 rows), ``"faiss"`` or ``"numpy"``.
 
-    Until the first fit, and while fewer transitions than clusters are stored, ``sample``
-    is uniform, like SB3's ``ReplayBuffer``. See :class:`MixupReplayBuffer` for the rest.
+    A keyword of the other variant (``variant="rm", alpha=0.5``) is a ``ValueError`` that
+    names it; left out, each takes the default above. Until the first fit, and while fewer
+    transitions than clusters are stored, ``sample`` is uniform, like SB3's
+    ``ReplayBuffer``. See :class:`MixupReplayBuffer` for the rest.
     """
 
     def __init__(
@@ -303,21 +321,44 @@ class LCERReplayBuffer(MixupReplayBuffer):
         *,
         variant: str = "rm",
         n_clusters: int = 1000,
-        alpha: float = 0.01,
-        max_fit_samples: int = 100_000,
+        alpha: float | None = None,
+        max_fit_samples: int | None = None,
         update_every: int | None = None,
         termination_fn: str | TerminationFn | None = None,
         seed: int | None = None,
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
         nonfinite: str = "raise",
-        kmeans_backend: str = DEFAULT_KMEANS_BACKEND,
-        kmeans_max_iter: int = 5,
-        relocate_fraction: float = 0.05,
-        minibatch_backend: str = "sculley",
-        label_mode: str = "stored",
+        kmeans_backend: str | None = None,
+        kmeans_max_iter: int | None = None,
+        relocate_fraction: float | None = None,
+        minibatch_backend: str | None = None,
+        label_mode: str | None = None,
         assign_backend: str = "auto",
     ) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        own = {
+            "alpha": alpha,
+            "max_fit_samples": max_fit_samples,
+            "kmeans_backend": kmeans_backend,
+            "kmeans_max_iter": kmeans_max_iter,
+            "relocate_fraction": relocate_fraction,
+            "minibatch_backend": minibatch_backend,
+            "label_mode": label_mode,
+        }
+        for name, value in own.items():
+            if value is not None and name not in VARIANT_KEYWORDS[variant]:
+                other = next(v for v in VARIANTS if name in VARIANT_KEYWORDS[v])
+                raise ValueError(
+                    f"{name} applies to variant={other!r} only, and variant={variant!r} was "
+                    f"chosen; leave {name} out"
+                )
+        own = {name: VARIANT_DEFAULTS[name] if v is None else v for name, v in own.items()}
+        alpha, max_fit_samples = own["alpha"], own["max_fit_samples"]
+        kmeans_backend, kmeans_max_iter = own["kmeans_backend"], own["kmeans_max_iter"]
+        relocate_fraction, minibatch_backend = own["relocate_fraction"], own["minibatch_backend"]
+        label_mode = own["label_mode"]
         checks = [
             (variant in VARIANTS, "variant", f"one of {VARIANTS}", variant),
             (_is_int(n_clusters) and n_clusters >= 1, "n_clusters", "an integer >= 1", n_clusters),
