@@ -16,12 +16,13 @@ from typing import Any
 
 from lcer.buffers.base import MixupReplayBuffer
 from lcer.buffers.finite import FiniteReplayBuffer, NonFiniteTransitionError
-from lcer.buffers.her import HerLCERReplayBuffer, HerNMERReplayBuffer
+from lcer.buffers.her import HerLCERReplayBuffer, HerMixupReplayBuffer, HerNMERReplayBuffer
 from lcer.buffers.lcer import LCERReplayBuffer
 from lcer.buffers.mbpo import HerMBPOReplayBuffer, MBPOReplayBuffer
 from lcer.buffers.nmer import NMERReplayBuffer
 from lcer.buffers.per import PrioritizedReplayBuffer
 from lcer.buffers.shuffled import ShuffledHerReplayBuffer
+from lcer.buffers.strategy import MixupStrategy, StorageView
 from lcer.mbpo.callback import MBPOCallback
 from lcer.termination import termination_fn_for
 from lcer.training import resume, train
@@ -46,15 +47,18 @@ __all__ = [
     "FiniteReplayBuffer",
     "HerLCERReplayBuffer",
     "HerMBPOReplayBuffer",
+    "HerMixupReplayBuffer",
     "HerNMERReplayBuffer",
     "LCERReplayBuffer",
     "MBPOCallback",
     "MBPOReplayBuffer",
     "MixupReplayBuffer",
+    "MixupStrategy",
     "NMERReplayBuffer",
     "NonFiniteTransitionError",
     "PrioritizedReplayBuffer",
     "ShuffledHerReplayBuffer",
+    "StorageView",
     "resume",
     "termination_fn_for",
     "train",

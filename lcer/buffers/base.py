@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import sys
 import time
-from abc import abstractmethod
 from typing import Any
 
 import numpy as np
@@ -22,6 +21,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lcer.buffers.finite import FiniteInputMixin, check_policy
 from lcer.buffers.mixup import Transitions
+from lcer.buffers.strategy import MixupStrategy, StorageView
 from lcer.clustering import RunningZScore
 from lcer.seeding import buffer_seed
 from lcer.termination import TerminationFn, termination_fn_for
@@ -93,6 +93,8 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         ``False`` also updates at every warm-up episode end (work nothing samples from).
     :param nonfinite: ``"raise"`` (default) or ``"skip"`` a transition with NaN or inf
         (:mod:`lcer.buffers.finite`).
+    :param strategy: what makes the synthetic transitions (:mod:`lcer.buffers.strategy`):
+        a user's own mixup method; LCER and NMER buffers build theirs.
     """
 
     def __init__(
@@ -111,8 +113,24 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
         nonfinite: str = "raise",
+        strategy: MixupStrategy | None = None,
     ) -> None:
         check_policy(nonfinite)
+        if strategy is None and type(self) is MixupReplayBuffer:
+            raise ValueError(
+                "strategy: MixupReplayBuffer needs a mixup strategy (an object with ready, "
+                "on_insert, update and synthesize; see lcer.buffers.strategy)"
+            )
+        if strategy is not None and not isinstance(strategy, MixupStrategy):
+            missing = [
+                name
+                for name in ("ready", "on_insert", "update", "synthesize")
+                if not hasattr(strategy, name)
+            ]
+            raise ValueError(
+                f"strategy: {type(strategy).__name__} is not a mixup strategy (it lacks "
+                f"{', '.join(missing)}; see lcer.buffers.strategy)"
+            )
         for name, space in (
             ("observation_space", observation_space),
             ("action_space", action_space),
@@ -157,6 +175,7 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         self._since_update = 0
         self.defer_first_fit = bool(defer_first_fit)
         self.nonfinite = nonfinite
+        self.model: Any = strategy  # the subclasses set their own after this
         self.sampled = False  # whether sample() has been called (ends the deferral)
         self.n_cluster_updates = 0
         # seconds spent in cluster updates, and in labeling transitions as they are added
@@ -331,19 +350,27 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         """LCER's mixup weight, ``lam ~ U[0, 1)``, one per synthetic transition."""
         return self.rng.random(size, dtype=np.float32)
 
-    # ------------------------------------------------------------------------- hooks
+    # ------------------------------------------------------------------ the strategy
     @property
-    @abstractmethod
+    def strategy(self) -> MixupStrategy:
+        """What makes this buffer's synthetic transitions (:mod:`lcer.buffers.strategy`)."""
+        return self.model
+
+    @property
+    def view(self) -> StorageView:
+        """The read-only storage its strategy sees."""
+        return StorageView(self)
+
+    @property
     def ready(self) -> bool:
-        """Whether the model has been fitted; before that, sampling is uniform."""
+        """Whether the strategy has been fitted; before that, sampling is uniform."""
+        return self.model.ready
 
     def _on_insert(self, slots: np.ndarray) -> None:
-        """Called for the slots of every ``add`` (label new transitions, mark stale ones)."""
+        self.model.on_insert(self.view, slots)
 
-    @abstractmethod
     def _update_model(self, new_slots: np.ndarray) -> None:
-        """Cluster or neighbourhood update with the slots stored since the last one."""
+        self.model.update(self.view, new_slots)
 
-    @abstractmethod
     def _synthesize(self, slots: np.ndarray) -> Transitions:
-        """Mixup transitions for the uniformly drawn ``slots``."""
+        return self.model.synthesize(self.view, slots)

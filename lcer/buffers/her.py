@@ -29,7 +29,7 @@ from stable_baselines3.common.type_aliases import DictReplayBufferSamples
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 from stable_baselines3.her.goal_selection_strategy import GoalSelectionStrategy
 
-from lcer.buffers.base import discover_agent_env_spec
+from lcer.buffers.base import MixupReplayBuffer, discover_agent_env_spec
 from lcer.buffers.lcer import LCERReplayBuffer
 from lcer.buffers.mixup import Transitions
 from lcer.buffers.nmer import NMERReplayBuffer
@@ -344,4 +344,15 @@ class HerNMERReplayBuffer(GoalConditionedMixin, NMERReplayBuffer):
     """HER + NMER for goal-conditioned tasks (Dict obs); see :class:`HerLCERReplayBuffer`."""
 
 
-__all__ = ["GoalConditionedMixin", "GoalLayout", "HerLCERReplayBuffer", "HerNMERReplayBuffer"]
+class HerMixupReplayBuffer(GoalConditionedMixin, MixupReplayBuffer):
+    """HER + a user's own mixup strategy (``strategy=``, :mod:`lcer.buffers.strategy`):
+    the same mixin that makes the HER forms of LCER and NMER, over any strategy."""
+
+
+__all__ = [
+    "GoalConditionedMixin",
+    "GoalLayout",
+    "HerLCERReplayBuffer",
+    "HerMixupReplayBuffer",
+    "HerNMERReplayBuffer",
+]

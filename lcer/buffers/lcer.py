@@ -14,6 +14,7 @@ from gymnasium import spaces
 
 from lcer.buffers.base import MixupReplayBuffer
 from lcer.buffers.mixup import Transitions, mixup, standard_normal
+from lcer.buffers.strategy import StorageView
 from lcer.clustering import (
     ASSIGN_BACKENDS,
     KMEANS_BACKENDS,
@@ -44,7 +45,7 @@ def _grouped(labels: np.ndarray, n_clusters: int) -> tuple[np.ndarray, np.ndarra
 
 
 class RandomMemberClusters:
-    """LCER-RM's state: a full k-means refit per update and the members of every cluster.
+    """LCER-RM's strategy: a full k-means refit per update and the members of every cluster.
 
     After a refit every stored slot has a label and the slots are grouped by label. Slots
     written until the next refit get their nearest center's label on insert and form a
@@ -91,19 +92,19 @@ class RandomMemberClusters:
     def ready(self) -> bool:
         return self.centers is not None
 
-    def on_insert(self, buf: MixupReplayBuffer, slots: np.ndarray) -> None:
+    def on_insert(self, view: StorageView, slots: np.ndarray) -> None:
         if self.centers is None:
             return
-        self.labels[slots] = nearest_center(buf.z(slots), self.centers, "numpy")[0]
+        self.labels[slots] = nearest_center(view.z(slots), self.centers, "numpy")[0]
         self.stale[slots] = True
         self.recent.append(slots)
 
-    def update(self, buf: MixupReplayBuffer, new_slots: np.ndarray) -> None:
-        n = buf.n_stored
+    def update(self, view: StorageView, new_slots: np.ndarray) -> None:
+        n = view.n_stored
         if n < self.n_clusters:
             return
         fit_slots = (
-            np.sort(buf.rng.choice(n, size=self.max_fit_samples, replace=False))
+            np.sort(view.rng.choice(n, size=self.max_fit_samples, replace=False))
             if n > self.max_fit_samples
             else np.arange(n)
         )
@@ -112,13 +113,13 @@ class RandomMemberClusters:
         else:
             # previous centers, carried into the updated standardization
             raw = self.centers * self.center_std + self.center_mean
-            kmeans, init = self.kmeans, ((raw - buf.zscore.mean) / buf.zscore.std)
-        self.centers = kmeans.fit(buf.z(fit_slots), init, buf.rng)
-        self.center_mean, self.center_std = buf.zscore.mean.copy(), buf.zscore.std.copy()
+            kmeans, init = self.kmeans, ((raw - view.z_mean) / view.z_std)
+        self.centers = kmeans.fit(view.z(fit_slots), init, view.rng)
+        self.center_mean, self.center_std = view.z_mean.copy(), view.z_std.copy()
         if kmeans.labels_ is not None and len(fit_slots) == n:
             labels = kmeans.labels_  # the fit saw every stored transition
         else:
-            labels, _ = nearest_center(buf.z(np.arange(n)), self.centers, self.assign_backend)
+            labels, _ = nearest_center(view.z(np.arange(n)), self.centers, self.assign_backend)
         self.labels[:n] = labels
         self.members, self.offsets = _grouped(labels, self.n_clusters)
         self.stale[:n] = False
@@ -160,20 +161,20 @@ class RandomMemberClusters:
                 break
         return out  # rows still in ``todo`` keep the sample itself as partner
 
-    def synthesize(self, buf: MixupReplayBuffer, slots: np.ndarray) -> Transitions:
+    def synthesize(self, view: StorageView, slots: np.ndarray) -> Transitions:
         labels = self.labels[slots].astype(np.int64)
         unlabeled = labels < 0
         labels[unlabeled] = 0
-        first = self.draw_members(labels, slots, buf.rng)
-        second = self.draw_members(labels, slots, buf.rng)
+        first = self.draw_members(labels, slots, view.rng)
+        second = self.draw_members(labels, slots, view.rng)
         if unlabeled.any():  # not labeled yet: the transition itself
             first[unlabeled], second[unlabeled] = slots[unlabeled], slots[unlabeled]
         # Eq. 4.6: x = lam * x_cm2 + (1 - lam) * x_cm1
-        return mixup(buf.gather(first), buf.gather(second), buf.draw_lambda(len(slots)))
+        return mixup(view.gather(first), view.gather(second), view.draw_lambda(len(slots)))
 
 
 class ClusterCenterStats:
-    """LCER-CC's state: online mini-batch k-means and per-cluster stats of (s, a, r, s').
+    """LCER-CC's strategy: online mini-batch k-means and per-cluster stats of (s, a, r, s').
 
     Each update feeds the new transitions to the mini-batch k-means (all stored ones at the
     first update) and merges their per-cluster mean and variance (Eq. 4.1) with Chan's
@@ -212,18 +213,18 @@ class ClusterCenterStats:
             axis=1,
         ).astype(np.float64)
 
-    def on_insert(self, buf: MixupReplayBuffer, slots: np.ndarray) -> None:
+    def on_insert(self, view: StorageView, slots: np.ndarray) -> None:
         if self.ready:
-            self.labels[slots] = nearest_center(buf.z(slots), self.kmeans.centers, "numpy")[0]
+            self.labels[slots] = nearest_center(view.z(slots), self.kmeans.centers, "numpy")[0]
 
-    def update(self, buf: MixupReplayBuffer, new_slots: np.ndarray) -> None:
+    def update(self, view: StorageView, new_slots: np.ndarray) -> None:
         if not self.ready:
-            if buf.n_stored < self.n_clusters:
+            if view.n_stored < self.n_clusters:
                 return
-            new_slots = np.arange(buf.n_stored)  # first fit: everything stored so far
-        labels = self.kmeans.partial_fit(buf.z(new_slots), buf.rng)
+            new_slots = np.arange(view.n_stored)  # first fit: everything stored so far
+        labels = self.kmeans.partial_fit(view.z(new_slots), view.rng)
         self.labels[new_slots] = labels
-        x = self.features(buf.gather(new_slots))
+        x = self.features(view.gather(new_slots))
         m = np.bincount(labels, minlength=self.n_clusters)
         hit = m > 0
         mean_b = np.zeros_like(self.mean)
@@ -239,28 +240,28 @@ class ClusterCenterStats:
             np.float32
         )
 
-    def synthesize(self, buf: MixupReplayBuffer, slots: np.ndarray) -> Transitions:
-        sample = buf.gather(slots)
+    def synthesize(self, view: StorageView, slots: np.ndarray) -> Transitions:
+        sample = view.gather(slots)
         if self.label_mode == "predict":
-            labels = self.kmeans.predict(buf.z(slots))
+            labels = self.kmeans.predict(view.z(slots))
         else:
             labels = self.labels.take(slots)
         has_stats = (labels >= 0) & (self.count.take(np.maximum(labels, 0)) > 0)
         labels = np.maximum(labels, 0)
         # Eq. 4.3: x_cc = mu + alpha * N(0, 1) * sigma, per component
-        x_cc = standard_normal(buf.rng, (len(labels), self.mean32.shape[1]))
+        x_cc = standard_normal(view.rng, (len(labels), self.mean32.shape[1]))
         x_cc *= self.noise_scale.take(labels, axis=0)
         x_cc += self.mean32.take(labels, axis=0)
-        d_obs, d_act = buf.obs_dim, buf.action_dim
+        d_obs, d_act = view.obs_dim, view.action_dim
         parts = np.split(x_cc, [d_obs, d_obs + d_act, d_obs + d_act + 1], axis=1)
         obs_cc, act_cc, rew_cc, next_cc = (np.ascontiguousarray(p) for p in parts)
         center = Transitions(obs_cc, act_cc, rew_cc[:, 0], next_cc)
         # Eq. 4.4: x = lam * x_cc + (1 - lam) * x_s; no partner without cluster stats
-        lam = buf.draw_lambda(len(slots))
+        lam = view.draw_lambda(len(slots))
         if not has_stats.all():
             lam = np.where(has_stats, lam, np.float32(0.0))
         out = mixup(sample, center, lam)
-        actions = np.clip(out.actions, buf.action_low, buf.action_high)
+        actions = np.clip(out.actions, *view.action_bounds)
         return out._replace(actions=actions)
 
 
@@ -450,22 +451,9 @@ class LCERReplayBuffer(MixupReplayBuffer):
             )
 
     @property
-    def ready(self) -> bool:
-        return self.model.ready
-
-    @property
     def labels(self) -> np.ndarray:
         """Cluster label of every slot (``-1``: not labeled yet)."""
         return self.model.labels
-
-    def _on_insert(self, slots: np.ndarray) -> None:
-        self.model.on_insert(self, slots)
-
-    def _update_model(self, new_slots: np.ndarray) -> None:
-        self.model.update(self, new_slots)
-
-    def _synthesize(self, slots: np.ndarray) -> Transitions:
-        return self.model.synthesize(self, slots)
 
 
 def _is_int(value: object) -> bool:

@@ -8,6 +8,7 @@ from gymnasium import spaces
 
 from lcer.buffers.base import MixupReplayBuffer
 from lcer.buffers.mixup import Transitions, mixup
+from lcer.buffers.strategy import StorageView
 from lcer.clustering import KNN_BACKENDS, knn_indices
 from lcer.termination import TerminationFn
 
@@ -75,35 +76,63 @@ class NMERReplayBuffer(MixupReplayBuffer):
             mixup_alpha,
             knn_backend,
         )
-        capacity = self.buffer_size * self.n_envs
-        self.neighbors = np.zeros((capacity, self.n_neighbors), dtype=np.int32)
-        # a slot is indexed while its content is the one the neighbourhoods were built on
-        self.indexed = np.zeros(capacity, dtype=bool)
-        self._fitted = False
+        self.model = NeighbourMixup(self.buffer_size * self.n_envs, self.n_neighbors, knn_backend)
 
     @property
-    def ready(self) -> bool:
-        return self._fitted
+    def neighbors(self) -> np.ndarray:
+        """The k neighbours of every slot (valid where ``indexed``)."""
+        return self.model.neighbors
 
-    def _on_insert(self, slots: np.ndarray) -> None:
-        self.indexed[slots] = False
-
-    def _update_model(self, new_slots: np.ndarray) -> None:
-        n = self.n_stored
-        if n <= self.n_neighbors:
-            return
-        self.neighbors[:n] = knn_indices(self.z(np.arange(n)), self.n_neighbors, self.knn_backend)
-        self.indexed[:n] = True
-        self._fitted = True
+    @property
+    def indexed(self) -> np.ndarray:
+        """Whether a slot holds the transition its neighbourhood was built on."""
+        return self.model.indexed
 
     def draw_lambda(self, size: int) -> np.ndarray:
         """NMER's mixup weight, ``lam ~ Beta(alpha, alpha)``."""
         return self.rng.beta(self.mixup_alpha, self.mixup_alpha, size=size).astype(np.float32)
 
-    def _synthesize(self, slots: np.ndarray) -> Transitions:
-        pick = self.rng.integers(0, self.n_neighbors, size=len(slots))
+    def __setstate__(self, state: dict) -> None:
+        """Buffers pickled before NMER became a strategy kept its arrays on the buffer."""
+        if "model" not in state or state["model"] is None:
+            model = NeighbourMixup.__new__(NeighbourMixup)
+            model.n_neighbors, model.knn_backend = state["n_neighbors"], state["knn_backend"]
+            model.neighbors, model.indexed = state.pop("neighbors"), state.pop("indexed")
+            model.fitted = state.pop("_fitted")
+            state["model"] = model
+        self.__dict__.update(state)
+
+
+class NeighbourMixup:
+    """NMER's strategy: the k nearest neighbours of every stored transition in z-space,
+    recomputed (exact search) at every update, and mixup of a sample with one of them."""
+
+    def __init__(self, capacity: int, n_neighbors: int, knn_backend: str) -> None:
+        self.n_neighbors, self.knn_backend = n_neighbors, knn_backend
+        self.neighbors = np.zeros((capacity, n_neighbors), dtype=np.int32)
+        # a slot is indexed while its content is the one the neighbourhoods were built on
+        self.indexed = np.zeros(capacity, dtype=bool)
+        self.fitted = False
+
+    @property
+    def ready(self) -> bool:
+        return self.fitted
+
+    def on_insert(self, view: StorageView, slots: np.ndarray) -> None:
+        self.indexed[slots] = False
+
+    def update(self, view: StorageView, new_slots: np.ndarray) -> None:
+        n = view.n_stored
+        if n <= self.n_neighbors:
+            return
+        self.neighbors[:n] = knn_indices(view.z(np.arange(n)), self.n_neighbors, self.knn_backend)
+        self.indexed[:n] = True
+        self.fitted = True
+
+    def synthesize(self, view: StorageView, slots: np.ndarray) -> Transitions:
+        pick = view.rng.integers(0, self.n_neighbors, size=len(slots))
         partners = self.neighbors[slots, pick].astype(np.int64)
         valid = self.indexed[slots] & self.indexed[partners]
         partners = np.where(valid, partners, slots)
         # Eq. 2.43: x = lam * x_sample + (1 - lam) * x_neighbor
-        return mixup(self.gather(partners), self.gather(slots), self.draw_lambda(len(slots)))
+        return mixup(view.gather(partners), view.gather(slots), view.draw_lambda(len(slots)))
