@@ -14,11 +14,13 @@ from lcer.reporting.thesis import THESIS_ENV, thesis_checkpoints, thesis_value
 
 VERSION_NOTE = (
     "The thesis ran gym's MuJoCo v2 tasks (mujoco-py), FetchReach-v1 and the PyBullet "
-    "ShadowHand-Gym tasks; these runs use gymnasium's v5 tasks (the maintained MuJoCo "
+    "ShadowHand-Gym tasks. These runs use gymnasium's v5 tasks (the maintained MuJoCo "
     "bindings; v5 fixes v2's model and reward details, e.g. Hopper's and Walker2d's "
-    "contact and healthy ranges) and gymnasium-robotics' MuJoCo Fetch and Hand tasks, whose "
-    "goals and dynamics differ from ShadowHand-Gym's. The thesis' numbers show the expected "
-    "shape of each comparison, not exact targets."
+    "contact and healthy ranges), gymnasium-robotics' FetchReach-v4, and for the hand tasks "
+    "lcer.shadowhand's port of ShadowHand-Gym to today's PyBullet (the same model, goals "
+    "and rewards; the *-mujoco suites run gymnasium-robotics' MuJoCo hand tasks instead, "
+    "other tasks). The thesis' numbers show the expected shape of each comparison, not "
+    "exact targets."
 )
 
 
