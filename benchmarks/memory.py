@@ -113,16 +113,17 @@ def fill_directly(buf, n: int, seed: int = 0) -> None:
         buf.tree.update(np.arange(n), np.ones(n))
 
 
-def one_kind(kind: str, capacity: int) -> dict:
-    """Child process: build, fill, update; its figures as a dict."""
+def one_kind(kind: str, capacity: int, update: bool = True) -> dict:
+    """Child process: build, fill, update (unless ``update`` is false: the arrays are
+    allocated at construction, so their bytes do not depend on it); its figures."""
     make_buffer(kind, 10)  # the imports, so that the baseline holds the libraries
     base = rss_mb()
     buf = make_buffer(kind, capacity)
     fill_directly(buf, capacity)
     start = time.perf_counter()
-    if hasattr(buf, "cluster_update"):
+    if update and hasattr(buf, "cluster_update"):
         buf.cluster_update()
-    update_s = time.perf_counter() - start
+    update_s = time.perf_counter() - start if update else float("nan")
     buf.sample(5120)
     arrays = array_bytes(buf)
     return {
@@ -216,9 +217,10 @@ def main() -> None:
     parser.add_argument("--capacity", type=int, default=1_000_000)
     parser.add_argument("--soak-steps", type=int, default=500_000)
     parser.add_argument("--soak-capacity", type=int, default=50_000)
+    parser.add_argument("--no-update", action="store_true", help="_one: skip the update")
     args = parser.parse_args()
     if args.mode == "_one":
-        print(json.dumps(one_kind(args.kind, args.capacity)))
+        print(json.dumps(one_kind(args.kind, args.capacity, update=not args.no_update)))
         return
     if args.mode == "_soak":
         print(json.dumps(soak(args.kind, args.soak_steps, args.soak_capacity)))
