@@ -81,6 +81,8 @@ def build_parser() -> OneLineParser:
     _enjoy_parser(sub)
     _suite_parser(sub)
     _report_parser(sub)
+    for command in sub.choices.values():  # each command's own usage errors
+        command.set_defaults(command_parser=command)
     return parser
 
 
@@ -206,7 +208,7 @@ def _report(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    sub = parser._subparsers._group_actions[0].choices[args.command]
+    sub: OneLineParser = args.command_parser
     if args.command == "train":
         return _train(args, sub)
     try:

@@ -29,10 +29,10 @@ _CHUNK_ENTRIES = 1 << 22
 
 
 def merge_moments(
-    count: np.ndarray,
+    count: np.ndarray | np.integer,
     mean: np.ndarray,
     m2: np.ndarray,
-    n_b: np.ndarray,
+    n_b: np.ndarray | np.integer,
     mean_b: np.ndarray,
     m2_b: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -266,7 +266,7 @@ class LloydKMeans:
 class FaissKMeans:
     """faiss' k-means (``niter`` fixed iterations, no sub-sampling), warm-started."""
 
-    labels_ = None
+    labels_: np.ndarray | None = None
 
     def __init__(self, n_clusters: int, max_iter: int = 20) -> None:
         self.n_clusters, self.max_iter = n_clusters, max_iter
@@ -284,6 +284,8 @@ class FaissKMeans:
             verbose=False,
         )
         km.train(x, init_centroids=init)
+        if km.centroids is None:
+            raise RuntimeError("faiss k-means returned no centroids")
         return _as_rows(km.centroids)
 
 
@@ -340,22 +342,24 @@ def make_kmeans(
 class _RelocatingKMeans:
     """A library k-means whose warm starts first move the weakest centers."""
 
+    labels_: np.ndarray | None = None  # the inner fit's, after each fit
+
     def __init__(self, inner: KMeansBackend, fraction: float, assign_backend: str) -> None:
         self.inner, self.fraction, self.assign_backend = inner, fraction, assign_backend
-
-    @property
-    def labels_(self) -> np.ndarray | None:
-        return self.inner.labels_
 
     def fit(self, x: np.ndarray, init: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         if init is not None:
             x, init = _as_rows(x), _as_rows(init)
             labels, dist = nearest_center(x, init, self.assign_backend)
             init = relocate_weakest(x, init, labels, dist, self.fraction, rng)
-        return self.inner.fit(x, init, rng)
+        centers = self.inner.fit(x, init, rng)
+        self.labels_ = self.inner.labels_
+        return centers
 
 
-def _make_library_kmeans(backend: str, n_clusters: int, max_iter: int, tol: float):
+def _make_library_kmeans(
+    backend: str, n_clusters: int, max_iter: int, tol: float
+) -> FaissKMeans | SklearnKMeans:
     if backend == "faiss":
         return FaissKMeans(n_clusters, max_iter=max_iter)
     if backend == "sklearn":
@@ -422,8 +426,8 @@ class SklearnMiniBatchKMeans(_OnlineKMeans):
         self.assign_backend = assign_backend
         self.model: MiniBatchKMeans | None = None
 
-    @property
-    def centers(self) -> np.ndarray | None:
+    @property  # read from the model; an attribute would break pickles of older runs
+    def centers(self) -> np.ndarray | None:  # type: ignore[override]
         return None if self.model is None else _as_rows(self.model.cluster_centers_)
 
     def partial_fit(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:

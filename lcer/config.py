@@ -16,6 +16,7 @@ from typing import Any
 
 from lcer.buffers.finite import NONFINITE_POLICIES
 from lcer.envs import check_env_id
+from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
 FRAMEWORKS = ("sbx", "sb3")
@@ -38,6 +39,10 @@ class RunConfig:
     )
     seed: int = field(default=0, metadata={"help": "seed of agent, buffer and envs"})
     framework: str = field(default="sbx", metadata={"help": "sbx (JAX, default) or sb3 (torch)"})
+    algo: str = field(
+        default="sac",
+        metadata={"help": "learner: sac (the thesis), td3, tqc, crossq or droq (lcer.learners)"},
+    )
     net_arch: list[int] = _opt("hidden units of actor and critics, e.g. 256,256")
     learning_rate: float = _opt("actor, critic and entropy-coefficient learning rate")
     gamma: float = _opt("discount factor")
@@ -89,6 +94,15 @@ class RunConfig:
     def agent_spec(self) -> AgentSpec:
         return parse_agent(self.agent)
 
+    @property
+    def learner(self) -> Learner:
+        return learner(self.algo)
+
+    @property
+    def label(self) -> str:
+        """The run's name in tables: the agent, with its learner when not SAC."""
+        return run_label(self.algo, self.agent)
+
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=True)
 
@@ -139,6 +153,7 @@ def resolve_config(
     env: str, agent: str, overrides: dict[str, Any] | None = None, config_file: str | None = None
 ) -> RunConfig:
     """Merge preset, config file and explicit overrides into a validated ``RunConfig``."""
+    named_algo, agent = split_run_label(agent)
     spec = parse_agent(agent)
     check_env_id(env)
     preset = env_preset(env)
@@ -151,7 +166,17 @@ def resolve_config(
     for key, given in (("env", env), ("agent", agent)):
         if layered.pop(key, None) not in (None, given):
             raise ValueError(f"'{key}' is given twice with different values")
-    if spec.gradient_steps is not None:
+    if named_algo is not None:
+        if layered.get("algo", named_algo) != named_algo:
+            raise ValueError(
+                f"algo: the agent name {named_algo + '/' + agent!r} names the learner "
+                f"{named_algo!r}, and algo={layered['algo']!r} was given too"
+            )
+        layered["algo"] = named_algo
+    own = learner(layered.get("algo", "sac"))
+    # a learner's own update-to-data ratio replaces the schedule of a bare agent name
+    learner_utd = own.utd is not None and not spec.names_schedule
+    if spec.gradient_steps is not None and not learner_utd:
         for key in ("gradient_steps", "train_every"):
             if key in layered:
                 raise ValueError(
@@ -159,12 +184,15 @@ def resolve_config(
                     "use lcer-rm / lcer-cc / nmer, or another sac-utd<N> / sac-nub<N>"
                 )
         values["gradient_steps"], values["train_every"] = spec.gradient_steps, spec.train_every
-    if spec.name == "her-sac" or (spec.name == "sac" and preset["family"] == "robotics"):
+    her_schedule = spec.name == "her-sac" or (spec.name == "sac" and preset["family"] == "robotics")
+    if her_schedule and not learner_utd:
         # HER+SAC and, on goal tasks, the plain "SAC" row: her_gradient_steps after each
         # episode (Table B.3's HER row; the thesis author's run scripts for plain SAC)
         steps = layered.pop("her_gradient_steps", values["her_gradient_steps"])
         values["her_gradient_steps"] = steps
         values["gradient_steps"], values["train_every"] = steps, "episode"
+    if learner_utd:  # for every replay method, so that a pair runs at one schedule
+        values["gradient_steps"], values["train_every"] = own.utd, "step"
     values.update(layered)
     values.setdefault("termination", env)
     if values.get("checkpoint_every") is None:
@@ -234,6 +262,13 @@ def validate(config: RunConfig) -> None:
         )
     if config.framework not in FRAMEWORKS:
         raise ValueError(f"framework must be one of {FRAMEWORKS}, got {config.framework!r}")
+    own = learner(config.algo)
+    own.agent_class_path(config.framework)  # a clear error where the framework lacks it
+    if config.agent_spec.method.agent_classes and not own.weighted_loss:
+        raise ValueError(
+            f"algo {config.algo!r} with agent {config.agent!r}: PER's importance-weighted "
+            "critic loss is implemented for SAC only (--algo sac)"
+        )
     if config.nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):
@@ -303,6 +338,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
         flag = "--" + f.name.replace("_", "-")
         choices = {
             "framework": FRAMEWORKS,
+            "algo": ALGOS,
             "train_every": ("step", "episode"),
             "nonfinite": NONFINITE_POLICIES,
         }.get(f.name)

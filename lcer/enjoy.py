@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from lcer.rundir import VEC_NORMALIZE, RunDirectory
 
@@ -39,13 +40,15 @@ def enjoy(
     model_path = run.model_path()
     if video is not None:
         headless_rendering()
-    from lcer.training import sac_class, task_env
+    from lcer.training import learner_class, task_env
 
     # playing needs no replay buffer: SB3's own, of one slot, instead of the run's
-    no_buffer = {"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
-    model = sac_class(config.framework).load(
-        model_path, device=config.device, custom_objects=no_buffer
-    )
+    no_buffer: dict[str, Any] = {
+        "replay_buffer_class": None,
+        "replay_buffer_kwargs": {},
+        "buffer_size": 1,
+    }
+    model = learner_class(config).load(model_path, device=config.device, custom_objects=no_buffer)
     normalizer = _load_normalizer(model_path.parent / VEC_NORMALIZE)
     env = task_env(config, render_mode="rgb_array" if video is not None else None)
     frames: list[np.ndarray] = []
@@ -88,7 +91,8 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
     import imageio.v2 as imageio
 
     path.parent.mkdir(parents=True, exist_ok=True)
+    images: list[ArrayLike] = list(frames)
     if path.suffix.lower() == ".gif":
-        imageio.mimsave(path, frames, duration=1000 / fps, loop=0)
+        imageio.mimsave(path, images, duration=1000 / fps, loop=0)
     else:
-        imageio.mimsave(path, frames, format="FFMPEG", fps=fps, macro_block_size=1)
+        imageio.mimsave(path, images, format="FFMPEG", fps=fps, macro_block_size=1)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 
-Policy = Callable[[np.ndarray], np.ndarray]
+Policy = Callable[[np.ndarray | dict[str, np.ndarray]], np.ndarray]
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,11 @@ class AgentSpec:
         return self.buffer == self.method.her_buffer
 
     @property
+    def names_schedule(self) -> bool:
+        """Whether the name carries its schedule (``-utd<N>`` / ``-nub<N>``)."""
+        return self.name not in (self.method.name, f"her-{self.method.name}")
+
+    @property
     def mixup(self) -> bool:
         return self.method.mixup
 

@@ -238,7 +238,7 @@ BY_BUFFER = {
     for kind in (method.buffer, method.her_buffer)
     if kind is not None
 }
-COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, str]]] = {
+COMPUTE_TIME_METHODS: dict[str, tuple[str, dict[str, Any]]] = {
     name: (method.compute_family, kwargs)
     for method in METHODS
     if method.compute_family is not None

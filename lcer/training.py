@@ -18,11 +18,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from lcer.config import RunConfig, resolve_config
 from lcer.envs import is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
+from lcer.learners import LEARNERS
 from lcer.registry import load
 from lcer.rundir import VEC_NORMALIZE, RunDirectory
 from lcer.termination import never_terminates, termination_fn_for
@@ -36,8 +39,9 @@ class TrainResult:
     already_finished: bool = False
 
 
-def default_run_name(env: str, agent: str, seed: int) -> str:
-    return f"{env}_{agent.lower()}_s{seed}"
+def default_run_name(env: str, label: str, seed: int) -> str:
+    """``Hopper-v5_lcer-rm_s0``; under another learner ``Hopper-v5_crossq+lcer-rm_s0``."""
+    return f"{env}_{label.lower().replace('/', '+')}_s{seed}"
 
 
 def prepare_run(
@@ -52,7 +56,7 @@ def prepare_run(
     """Resolve and check everything, then create the run directory (all errors: ValueError)."""
     config = resolve_config(env, agent, overrides, config_file)
     check_runnable(config)
-    path = Path(out) / (name or default_run_name(config.env, config.agent, config.seed))
+    path = Path(out) / (name or default_run_name(config.env, config.label, config.seed))
     return config, RunDirectory.create(path, config)
 
 
@@ -106,6 +110,12 @@ def task_env(config: RunConfig, render_mode: str | None = None) -> Any:
 def check_runnable(config: RunConfig) -> None:
     """Errors that need the env: agent and observation kind, a missing termination function."""
     spec = config.agent_spec
+    if spec.her and "MultiInputPolicy" not in getattr(learner_class(config), "policy_aliases", {}):
+        raise ValueError(
+            f"algo {config.algo!r} in {config.framework} takes no Dict observations (its "
+            f"library has no MultiInputPolicy), and agent {config.agent!r} needs them; "
+            "use --framework sbx"
+        )
     env = make_env(config.env)
     try:
         goal_task = is_goal_conditioned(env)
@@ -121,7 +131,7 @@ def check_runnable(config: RunConfig) -> None:
                 "(mixup with HER relabeling and the task's compute_reward)"
             )
         if spec.needs_termination:
-            _termination_fn(config, env.observation_space.shape[0])
+            _termination_fn(config, spaces.flatdim(env.observation_space))
     finally:
         env.close()
 
@@ -141,19 +151,21 @@ def _termination_fn(config: RunConfig, obs_dim: int) -> Any:
 
 
 # --------------------------------------------------------------------------- model
-def sac_class(framework: str) -> type:
+def sac_class(framework: str) -> type[OffPolicyAlgorithm]:
     """SBX's SAC (JAX) or SB3's (PyTorch)."""
-    if framework == "sbx":
-        from sbx import SAC
-    else:
-        from stable_baselines3 import SAC
-    return SAC
+    return load(LEARNERS["sac"].agent_class_path(framework))
 
 
-def agent_class(config: RunConfig) -> type:
-    """The run's SAC: the PER agents weight the critic loss and write priorities back."""
+def learner_class(config: RunConfig) -> type[OffPolicyAlgorithm]:
+    """The run's learner class in its framework (what loads its ``model.zip``)."""
+    return load(config.learner.agent_class_path(config.framework))
+
+
+def agent_class(config: RunConfig) -> type[OffPolicyAlgorithm]:
+    """The run's learner: the PER agents' SAC weights the critic loss and writes
+    priorities back."""
     path = config.agent_spec.method.agent_classes.get(config.framework)
-    return load(path) if path else sac_class(config.framework)
+    return load(path) if path else learner_class(config)
 
 
 def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]:
@@ -183,21 +195,41 @@ def build_model(config: RunConfig, env: Any) -> Any:
     return agent_class(config)(
         "MultiInputPolicy" if config.agent_spec.her else "MlpPolicy",
         env,
-        learning_rate=config.learning_rate,
         buffer_size=buffer_capacity(config),
         learning_starts=config.learning_starts,
         batch_size=config.batch_size,
-        tau=config.tau,
         gamma=config.gamma,
         train_freq=train_freq,
         gradient_steps=config.gradient_steps,
         replay_buffer_class=buffer_class,
         replay_buffer_kwargs=buffer_kwargs,
-        **entropy_arguments(config),
-        policy_kwargs={"net_arch": list(config.net_arch)},
         seed=config.seed,
         device=config.device,
+        **learner_arguments(config, env),
     )
+
+
+def learner_arguments(config: RunConfig, env: Any) -> dict[str, Any]:
+    """The learner's own keywords (:mod:`lcer.learners`): SAC takes the run's learning rate,
+    target smoothing, entropy settings and networks; the others replace what they own."""
+    own = config.learner
+    kwargs: dict[str, Any] = {"learning_rate": own.learning_rate or config.learning_rate}
+    if own.takes_tau:
+        kwargs["tau"] = config.tau
+    if own.takes_entropy:
+        kwargs.update(entropy_arguments(config))
+    policy_kwargs = {} if own.own_networks else {"net_arch": list(config.net_arch)}
+    policy_kwargs.update(own.policy_kwargs)
+    if policy_kwargs:
+        kwargs["policy_kwargs"] = policy_kwargs
+    if own.action_noise_std is not None:
+        from stable_baselines3.common.noise import NormalActionNoise
+
+        dim = int(np.prod(env.action_space.shape))
+        kwargs["action_noise"] = NormalActionNoise(
+            np.zeros(dim), np.full(dim, own.action_noise_std)
+        )
+    return {**kwargs, **own.kwargs}
 
 
 def entropy_arguments(config: RunConfig) -> dict[str, Any]:
@@ -289,7 +321,7 @@ class DamagedRunError(ValueError):
 
 
 def _load_newest_intact_checkpoint(
-    config: RunConfig, run: RunDirectory, env: Any, algorithm: type
+    config: RunConfig, run: RunDirectory, env: Any, algorithm: type[OffPolicyAlgorithm]
 ) -> tuple[Path, Any, Any] | None:
     """``(checkpoint, model, env)`` of the newest checkpoint that passes its checksums and
     loads; ``None`` when the run has no checkpoint (it starts over).
@@ -348,6 +380,8 @@ class RunCallback(BaseCallback):
     random warm-up, and ``timesteps`` in ``progress.csv`` counts the policy's env steps
     after it (``env_steps`` counts all of them)."""
 
+    model: OffPolicyAlgorithm
+
     def __init__(
         self,
         config: RunConfig,
@@ -393,6 +427,8 @@ class RunCallback(BaseCallback):
 
     def _refresh_rates(self) -> None:
         now = time.perf_counter()
+        if self._rate_mark is None:  # before training starts
+            return
         mark_time, mark_steps, mark_updates = self._rate_mark
         if now - mark_time < 1.0:
             return
@@ -408,7 +444,7 @@ class RunCallback(BaseCallback):
     def _evaluate(self, step: int) -> None:
         normalizer = self.model.get_vec_normalize_env()
 
-        def policy(obs: np.ndarray) -> np.ndarray:
+        def policy(obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
             if normalizer is not None:
                 obs = normalizer.normalize_obs(obs)
             return self.model.predict(obs, deterministic=True)[0]

@@ -14,6 +14,21 @@ OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)
 ACT_SPACE = spaces.Box(-1.0, 1.0, shape=(ACT_DIM,), dtype=np.float32)
 
 
+# a run small enough for a test: one evaluation and one checkpoint after 100 policy steps
+TINY_RUN = {
+    "learning_starts": 100,
+    "eval_every": 100,
+    "checkpoint_every": 100,
+    "eval_episodes": 1,
+    "net_arch": [16, 16],
+    "batch_size": 16,
+    "n_clusters": 5,
+    "n_neighbors": 2,
+    "mbpo_rollout_samples": 50,
+    "mbpo_model_train_freq": 50,
+}
+
+
 def first_coordinate_positive(obs, action, next_obs):
     """A termination function for the synthetic tasks of the tests (module-level: picklable)."""
     return next_obs[:, 0] > 0.5

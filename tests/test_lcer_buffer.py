@@ -347,3 +347,31 @@ def test_a_keyword_of_the_other_variant_is_refused_by_name(variant, keyword, val
     with pytest.raises(ValueError, match=rf"{keyword} applies to variant='\w\w' only"):
         make(LCERReplayBuffer, variant=variant, **{keyword: value})
     make(LCERReplayBuffer, variant="cc" if variant == "rm" else "rm", **{keyword: value})
+
+
+@pytest.mark.parametrize(
+    "variant,kwargs,name",
+    [
+        ("cc", {"alpha": -0.1}, "alpha"),
+        ("cc", {"alpha": float("nan")}, "alpha"),
+        ("cc", {"label_mode": "x"}, "label_mode"),
+        ("cc", {"minibatch_backend": "gpu"}, "minibatch_backend"),
+        ("rm", {"kmeans_max_iter": 0}, "kmeans_max_iter"),
+        ("rm", {"max_fit_samples": 2.0}, "max_fit_samples"),
+        ("rm", {"relocate_fraction": -0.1}, "relocate_fraction"),
+    ],
+)
+def test_each_variant_validates_its_own_options(variant, kwargs, name):
+    with pytest.raises(ValueError, match=rf"^{name} must be"):
+        make(LCERReplayBuffer, variant=variant, **kwargs)
+
+
+def test_the_options_hold_what_was_given_and_the_defaults():
+    from lcer.buffers.lcer import CCOptions, RMOptions
+
+    rm = make(LCERReplayBuffer, variant="rm", kmeans_max_iter=3)
+    assert rm.options == RMOptions(kmeans_max_iter=3)
+    assert rm.model.kmeans.max_iter == 3 and rm.model.max_fit_samples == 100_000
+    cc = make(LCERReplayBuffer, variant="cc", alpha=0.2)
+    assert cc.options == CCOptions(alpha=0.2) and cc.alpha == 0.2
+    assert cc.model.alpha == 0.2 and cc.model.label_mode == "stored"

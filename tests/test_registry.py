@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import TINY_RUN
 
 from lcer.presets import parse_agent
 from lcer.registry import BY_BUFFER, COMPUTE_TIME_METHODS, METHODS, agent_table, load
@@ -14,18 +15,7 @@ from lcer.training import train
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 FLAT, GOAL = "InvertedPendulum-v5", "FetchReach-v4"
-TINY = {
-    "learning_starts": 100,
-    "eval_every": 100,
-    "checkpoint_every": 100,
-    "eval_episodes": 1,
-    "net_arch": [16, 16],
-    "batch_size": 16,
-    "n_clusters": 5,
-    "n_neighbors": 2,
-    "mbpo_rollout_samples": 50,
-    "mbpo_model_train_freq": 50,
-}
+TINY = TINY_RUN
 FORMS = [(m.name, FLAT) for m in METHODS] + [
     (f"her-{m.name}", GOAL) for m in METHODS if m.her_buffer is not None
 ]

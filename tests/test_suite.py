@@ -232,6 +232,7 @@ def test_the_shipped_suites_follow_the_thesis_tables():
     names = builtin_suites()
     assert names == sorted(
         [
+            "beyond-sac",
             "compute-time",
             "locomotion-ant-walker",
             "locomotion-halfcheetah",
@@ -247,14 +248,19 @@ def test_the_shipped_suites_follow_the_thesis_tables():
     for name in names:
         suite = load_suite(name)
         assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
-        # gymnasium-robotics' hand tasks are other tasks: extra suites, no thesis table
-        assert (suite.table == "") == name.endswith("-mujoco"), name
+        # gymnasium-robotics' hand tasks are other tasks, and the thesis tests SAC only:
+        # extra suites, no thesis table
+        assert (suite.table == "") == (name.endswith("-mujoco") or name == "beyond-sac"), name
         for env in suite.envs if suite.table else []:
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
             thesis_agents = {k[2] for k in thesis_cells() if k[0] == suite.table}
             assert set(suite.agents) <= thesis_agents, name
         for scale in suite.scales:  # quick, thesis and (locomotion) first
             suite.check(scale)  # every run's configuration resolves
+        if name == "beyond-sac":  # SAC's pair is locomotion-hopper's, at its first scale
+            hopper = load_suite("locomotion-hopper").scale("first")
+            assert suite.scale("first")["steps"] == hopper["steps"]
+            assert {"sac-utd20", "lcer-rm"} <= set(hopper["agents"]) & set(suite.agents)
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name

@@ -6,6 +6,8 @@ before the next step samples: no delay (unlike the SBX variant).
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 import torch as th
 from stable_baselines3 import SAC
@@ -34,7 +36,7 @@ class TorchPERSAC(SAC):
         self._update_learning_rate(optimizers)
         logs: dict[str, list[float]] = {"actor": [], "critic": [], "ent": [], "ent_loss": []}
         logs["td"] = []
-        buffer = self.replay_buffer
+        buffer = cast(PrioritizedReplayBuffer, self.replay_buffer)  # _setup_model checked it
         for step in range(gradient_steps):
             data = buffer.sample(batch_size, env=self._vec_normalize_env)
             indices = buffer.last_indices.copy()
@@ -81,7 +83,7 @@ class TorchPERSAC(SAC):
             logs["ent"].append(self.ent_coef_tensor.item())
             return self.ent_coef_tensor
         ent_coef = th.exp(self.log_ent_coef.detach())
-        loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+        loss = -(self.log_ent_coef * (log_prob + float(self.target_entropy)).detach()).mean()
         self.ent_coef_optimizer.zero_grad()
         loss.backward()
         self.ent_coef_optimizer.step()

@@ -10,7 +10,7 @@ written back after the call: a delay of at most one training call.
 from __future__ import annotations
 
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import flax
 import jax
@@ -35,7 +35,7 @@ class PERSAC(SAC):
             )
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        buffer = self.replay_buffer
+        buffer = cast(PrioritizedReplayBuffer, self.replay_buffer)  # _setup_model checked it
         samples = buffer.sample(batch_size * gradient_steps, env=self._vec_normalize_env)
         indices, weights = buffer.last_indices.copy(), buffer.last_weights.copy()
         self._update_learning_rate(
@@ -158,7 +158,7 @@ class PERSAC(SAC):
         }
 
         def step(i: int, carry: dict[str, Any]) -> dict[str, Any]:
-            def part(array: jax.Array) -> jax.Array:
+            def part(array: jax.Array | np.ndarray) -> jax.Array:
                 return jax.lax.dynamic_slice_in_dim(array, i * batch, batch)
 
             observations = part(data.observations)

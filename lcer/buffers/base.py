@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any
+from collections.abc import Callable
+from types import FrameType
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -36,7 +38,7 @@ def discover_agent_env_spec(max_depth: int = 12) -> Any:
     """
     from stable_baselines3.common.base_class import BaseAlgorithm
 
-    frame = sys._getframe(1)
+    frame: FrameType | None = sys._getframe(1)
     for _ in range(max_depth):
         if frame is None:
             return None
@@ -131,14 +133,8 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
                 f"strategy: {type(strategy).__name__} is not a mixup strategy (it lacks "
                 f"{', '.join(missing)}; see lcer.buffers.strategy)"
             )
-        for name, space in (
-            ("observation_space", observation_space),
-            ("action_space", action_space),
-        ):
-            if not isinstance(space, spaces.Box) or len(space.shape) != 1:
-                raise ValueError(
-                    f"{name}: {type(self).__name__} needs a 1-D gymnasium Box, got {space!r}"
-                )
+        obs_box = self._box_1d("observation_space", observation_space)
+        action_box = self._box_1d("action_space", action_space)
         if optimize_memory_usage:
             raise ValueError(
                 f"optimize_memory_usage: not supported by {type(self).__name__} "
@@ -155,12 +151,12 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
             optimize_memory_usage=False,
             handle_timeout_termination=handle_timeout_termination,
         )
-        self.termination_fn = resolve_termination(termination_fn, observation_space)
+        self.termination_fn = resolve_termination(termination_fn, obs_box)
         self.update_every = update_every
         # SB3 seeds numpy's global state before building the buffer: inherit it
         self.seed = buffer_seed(seed)
         self.rng = np.random.default_rng(self.seed)
-        obs_dim, act_dim = observation_space.shape[0], self.action_dim
+        obs_dim, act_dim = obs_box.shape[0], self.action_dim
         # the observation columns of z-space (all; the goal-conditioned buffers leave out the
         # achieved goal, z = (s, g, a) as in the thesis' Section 4.3)
         self.z_columns = (
@@ -169,8 +165,8 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         z_obs_dim = obs_dim if self.z_columns is None else len(self.z_columns)
         self.obs_dim, self.z_dim = obs_dim, z_obs_dim + act_dim
         self.zscore = RunningZScore(self.z_dim)
-        self.action_low = action_space.low.astype(self.actions.dtype)
-        self.action_high = action_space.high.astype(self.actions.dtype)
+        self.action_low = action_box.low.astype(self.actions.dtype)
+        self.action_high = action_box.high.astype(self.actions.dtype)
         self._pending_rows: list[int] = []
         self._since_update = 0
         self.defer_first_fit = bool(defer_first_fit)
@@ -335,16 +331,26 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         self, batch: Transitions, dones: np.ndarray, env: VecNormalize | None
     ) -> ReplayBufferSamples:
         obs_dtype = self.observations.dtype
+        normalize = cast(
+            Callable[[np.ndarray, VecNormalize | None], np.ndarray], self._normalize_obs
+        )
         data = (
-            self._normalize_obs(batch.observations.astype(obs_dtype, copy=False), env),
+            normalize(batch.observations.astype(obs_dtype, copy=False), env),
             batch.actions.astype(self.actions.dtype, copy=False),
-            self._normalize_obs(batch.next_observations.astype(obs_dtype, copy=False), env),
+            normalize(batch.next_observations.astype(obs_dtype, copy=False), env),
             dones.astype(np.float32, copy=False).reshape(-1, 1),
             self._normalize_reward(
                 batch.rewards.astype(np.float32, copy=False).reshape(-1, 1), env
             ),
         )
-        return ReplayBufferSamples(*tuple(map(self.to_torch, data)))
+        return ReplayBufferSamples(*(self.to_torch(part) for part in data))
+
+    def _box_1d(self, name: str, space: spaces.Space) -> spaces.Box:
+        if not isinstance(space, spaces.Box) or len(space.shape) != 1:
+            raise ValueError(
+                f"{name}: {type(self).__name__} needs a 1-D gymnasium Box, got {space!r}"
+            )
+        return space
 
     def draw_lambda(self, size: int) -> np.ndarray:
         """LCER's mixup weight, ``lam ~ U[0, 1)``, one per synthetic transition."""

@@ -16,7 +16,7 @@ anything is stored, under one of two policies:
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
@@ -60,7 +60,16 @@ def nonfinite_fields(
     return ok, problems
 
 
-class FiniteInputMixin:
+if TYPE_CHECKING:  # the mixins' hosts, for the type checker only
+    from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
+
+    _FlatHost = ReplayBuffer
+    _HerHost = HerReplayBuffer
+else:
+    _FlatHost = _HerHost = object
+
+
+class FiniteInputMixin(_FlatHost):
     """``add`` checks for NaN and inf first; see the module docstring for the policies.
 
     The class attributes are the defaults of buffers pickled before the check existed.
@@ -74,7 +83,7 @@ class FiniteInputMixin:
     ) -> np.ndarray:
         """Per env (or per row of a block of ``rows``) whether its transition may be
         stored; raises under ``"raise"``."""
-        n_envs = getattr(self, "agent_n_envs", None) or self.n_envs  # type: ignore[attr-defined]
+        n_envs = getattr(self, "agent_n_envs", None) or self.n_envs
         count, unit = (n_envs, "env") if rows is None else (rows, "row")
         ok, problems = nonfinite_fields(obs, next_obs, action, reward, count, unit)
         if len(problems) > 3:
@@ -94,15 +103,15 @@ class FiniteInputMixin:
         """Whether a flat buffer stores this step (all of its envs, or none of them)."""
         if self._finite_envs(obs, next_obs, action, reward).all():
             return True
-        self._count_skipped(self.n_envs)  # type: ignore[attr-defined]
+        self._count_skipped(self.n_envs)
         return False
 
 
-class FiniteHerMixin(FiniteInputMixin):
+class FiniteHerMixin(FiniteInputMixin, _HerHost):
     """The check for SB3's ``HerReplayBuffer``: a skipped step that ended an env's episode
     still ends it, so the next episode is never relabeled with this one's goals."""
 
-    def add(
+    def add(  # type: ignore[override]
         self,
         obs: dict[str, np.ndarray],
         next_obs: dict[str, np.ndarray],
@@ -113,9 +122,9 @@ class FiniteHerMixin(FiniteInputMixin):
     ) -> None:
         if not self._admit_step(obs, next_obs, action, reward):
             for env_index in np.flatnonzero(np.asarray(done).reshape(-1)):
-                self._compute_episode_length(int(env_index))  # type: ignore[attr-defined]
+                self._compute_episode_length(int(env_index))
             return
-        super().add(obs, next_obs, action, reward, done, infos)  # type: ignore[misc]
+        super().add(obs, next_obs, action, reward, done, infos)
 
 
 class FiniteReplayBuffer(FiniteInputMixin, ReplayBuffer):

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -54,13 +54,15 @@ class GoalLayout:
                 "observation_space: a goal-conditioned buffer needs a Dict space with exactly "
                 f"the keys {GOAL_KEYS} (gymnasium-robotics GoalEnv), got {space!r}"
             )
+        width: dict[str, int] = {}
         for key in GOAL_KEYS:
             sub = space[key]
             if not isinstance(sub, spaces.Box) or len(sub.shape) != 1:
                 raise ValueError(f"observation_space[{key!r}] must be a 1-D Box, got {sub!r}")
-        if space["achieved_goal"].shape != space["desired_goal"].shape:
+            width[key] = sub.shape[0]
+        if width["achieved_goal"] != width["desired_goal"]:
             raise ValueError("observation_space: achieved_goal and desired_goal differ in shape")
-        return cls(space["observation"].shape[0], space["desired_goal"].shape[0])
+        return cls(width["observation"], width["desired_goal"])
 
     @property
     def width(self) -> int:
@@ -119,7 +121,13 @@ def _spec_of(env: Any) -> Any:
     return getattr(env, "spec", None)
 
 
-class GoalConditionedMixin:
+if TYPE_CHECKING:  # the mixin's host, for the type checker only
+    _MixupHost = MixupReplayBuffer
+else:
+    _MixupHost = object
+
+
+class GoalConditionedMixin(_MixupHost):
     """HER relabeling at episode end + dict samples with recomputed rewards.
 
     Mixed into :class:`LCERReplayBuffer` / :class:`NMERReplayBuffer`; the keywords not listed
@@ -173,7 +181,7 @@ class GoalConditionedMixin:
                     "env: a goal-conditioned buffer needs the task's compute_reward; pass env= "
                     "(an env or env id), compute_reward=, or build it through an SB3/SBX agent"
                 )
-        super().__init__(  # type: ignore[call-arg]
+        super().__init__(
             buffer_size * n_envs,
             layout.flat_space(),
             action_space,
@@ -204,8 +212,9 @@ class GoalConditionedMixin:
             fn = self._custom_reward
         else:
             if self._reward_env is None:  # the task alone: SB3's Monitor cannot be remade
+                assert self.reward_spec is not None  # __init__ needs a spec without a function
                 self._reward_env = gym.make(replace(self.reward_spec, additional_wrappers=()))
-            fn = self._reward_env.unwrapped.compute_reward
+            fn = getattr(self._reward_env.unwrapped, "compute_reward")  # noqa: B009 (GoalEnv)
         return np.asarray(fn(achieved, desired, infos), dtype=np.float32).reshape(len(achieved))
 
     def __getstate__(self) -> dict[str, Any]:
@@ -274,7 +283,7 @@ class GoalConditionedMixin:
         rewards = np.asarray(episode.rewards, np.float32)
         dones = np.asarray(episode.dones, np.float32)
         timeouts = np.asarray(episode.timeouts, np.float32)
-        blocks = [(obs, next_obs, actions, rewards, dones, timeouts)]
+        blocks: list[tuple[np.ndarray, ...]] = [(obs, next_obs, actions, rewards, dones, timeouts)]
         if self.n_sampled_goal:
             blocks.append(self._relabel(obs, next_obs, actions, dones, timeouts, episode.infos))
         self.extend(*(np.concatenate(parts) for parts in zip(*blocks, strict=True)))
@@ -321,7 +330,8 @@ class GoalConditionedMixin:
         rewards = self.compute_reward(
             next_obs["achieved_goal"], obs["desired_goal"], [{}] * len(dones)
         )
-        obs_n, next_n = self._normalize_obs(obs, env), self._normalize_obs(next_obs, env)
+        obs_n = cast(dict[str, np.ndarray], self._normalize_obs(obs, env))
+        next_n = cast(dict[str, np.ndarray], self._normalize_obs(next_obs, env))
         return DictReplayBufferSamples(
             observations={key: self.to_torch(value) for key, value in obs_n.items()},
             actions=self.to_torch(batch.actions.astype(self.actions.dtype, copy=False)),

@@ -6,6 +6,7 @@ z-space at every episode end and train on transitions interpolated inside a clus
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -265,20 +266,75 @@ class ClusterCenterStats:
         return out._replace(actions=actions)
 
 
-# the keywords each variant owns (any other variant's is a ValueError) and their defaults
-VARIANT_KEYWORDS = {
-    "rm": ("max_fit_samples", "kmeans_backend", "kmeans_max_iter", "relocate_fraction"),
-    "cc": ("alpha", "minibatch_backend", "label_mode"),
-}
-VARIANT_DEFAULTS: dict[str, object] = {
-    "alpha": 0.01,
-    "max_fit_samples": 100_000,
-    "kmeans_backend": DEFAULT_KMEANS_BACKEND,
-    "kmeans_max_iter": 5,
-    "relocate_fraction": 0.05,
-    "minibatch_backend": "sculley",
-    "label_mode": "stored",
-}
+def _check(ok: bool, name: str, expected: str, value: object) -> None:
+    if not ok:
+        raise ValueError(f"{name} must be {expected}, got {value!r}")
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+@dataclasses.dataclass(frozen=True)
+class RMOptions:
+    """LCER-RM's own settings (see :class:`LCERReplayBuffer`); validated on creation."""
+
+    max_fit_samples: int = 100_000
+    kmeans_backend: str = DEFAULT_KMEANS_BACKEND
+    kmeans_max_iter: int = 5
+    relocate_fraction: float = 0.05
+
+    def __post_init__(self) -> None:
+        n, it = self.max_fit_samples, self.kmeans_max_iter
+        _check(_is_int(n) and n >= 1, "max_fit_samples", "an integer >= 1", n)
+        _check(_is_int(it) and it >= 1, "kmeans_max_iter", "an integer >= 1", it)
+        backend = self.kmeans_backend
+        _check(backend in KMEANS_BACKENDS, "kmeans_backend", f"one of {KMEANS_BACKENDS}", backend)
+        f = self.relocate_fraction
+        ok = isinstance(f, int | float | np.floating) and bool(np.isfinite(f)) and 0 <= f < 1
+        _check(ok, "relocate_fraction", "a number in [0, 1)", f)
+
+
+@dataclasses.dataclass(frozen=True)
+class CCOptions:
+    """LCER-CC's own settings (see :class:`LCERReplayBuffer`); validated on creation."""
+
+    alpha: float = 0.01
+    minibatch_backend: str = "sculley"
+    label_mode: str = "stored"
+
+    def __post_init__(self) -> None:
+        a = self.alpha
+        ok = isinstance(a, int | float | np.floating) and bool(np.isfinite(a)) and a >= 0
+        _check(ok, "alpha", "a finite number >= 0", a)
+        mb = self.minibatch_backend
+        _check(mb in MINIBATCH_BACKENDS, "minibatch_backend", f"one of {MINIBATCH_BACKENDS}", mb)
+        lm = self.label_mode
+        _check(lm in LABEL_MODES, "label_mode", f"one of {LABEL_MODES}", lm)
+
+
+# each variant's options; a keyword of the other variant is a ValueError that names it
+VARIANT_OPTIONS: dict[str, type[RMOptions] | type[CCOptions]] = {"rm": RMOptions, "cc": CCOptions}
+
+
+def variant_options(variant: str, given: dict[str, object]) -> RMOptions | CCOptions:
+    """The chosen variant's options from the keywords a caller set (``None``: default)."""
+    if variant not in VARIANT_OPTIONS:
+        raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+    own = VARIANT_OPTIONS[variant]
+    fields = {f.name for f in dataclasses.fields(own)}
+    for name, value in given.items():
+        if value is not None and name not in fields:
+            other = next(
+                v
+                for v, o in VARIANT_OPTIONS.items()
+                if name in {f.name for f in dataclasses.fields(o)}
+            )
+            raise ValueError(
+                f"{name} applies to variant={other!r} only, and variant={variant!r} was "
+                f"chosen; leave {name} out"
+            )
+    return own(**{k: v for k, v in given.items() if v is not None and k in fields})  # type: ignore[arg-type]
 
 
 class LCERReplayBuffer(MixupReplayBuffer):
@@ -337,74 +393,25 @@ class LCERReplayBuffer(MixupReplayBuffer):
         label_mode: str | None = None,
         assign_backend: str = "auto",
     ) -> None:
-        if variant not in VARIANTS:
-            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
-        own = {
-            "alpha": alpha,
-            "max_fit_samples": max_fit_samples,
-            "kmeans_backend": kmeans_backend,
-            "kmeans_max_iter": kmeans_max_iter,
-            "relocate_fraction": relocate_fraction,
-            "minibatch_backend": minibatch_backend,
-            "label_mode": label_mode,
-        }
-        for name, value in own.items():
-            if value is not None and name not in VARIANT_KEYWORDS[variant]:
-                other = next(v for v in VARIANTS if name in VARIANT_KEYWORDS[v])
-                raise ValueError(
-                    f"{name} applies to variant={other!r} only, and variant={variant!r} was "
-                    f"chosen; leave {name} out"
-                )
-        own = {name: VARIANT_DEFAULTS[name] if v is None else v for name, v in own.items()}
-        alpha, max_fit_samples = own["alpha"], own["max_fit_samples"]
-        kmeans_backend, kmeans_max_iter = own["kmeans_backend"], own["kmeans_max_iter"]
-        relocate_fraction, minibatch_backend = own["relocate_fraction"], own["minibatch_backend"]
-        label_mode = own["label_mode"]
-        checks = [
-            (variant in VARIANTS, "variant", f"one of {VARIANTS}", variant),
-            (_is_int(n_clusters) and n_clusters >= 1, "n_clusters", "an integer >= 1", n_clusters),
-            (np.isfinite(alpha) and alpha >= 0, "alpha", "a finite number >= 0", alpha),
-            (
-                _is_int(max_fit_samples) and max_fit_samples >= 1,
-                "max_fit_samples",
-                "an integer >= 1",
-                max_fit_samples,
-            ),
-            (
-                _is_int(kmeans_max_iter) and kmeans_max_iter >= 1,
-                "kmeans_max_iter",
-                "an integer >= 1",
-                kmeans_max_iter,
-            ),
-            (
-                kmeans_backend in KMEANS_BACKENDS,
-                "kmeans_backend",
-                f"one of {KMEANS_BACKENDS}",
-                kmeans_backend,
-            ),
-            (
-                minibatch_backend in MINIBATCH_BACKENDS,
-                "minibatch_backend",
-                f"one of {MINIBATCH_BACKENDS}",
-                minibatch_backend,
-            ),
-            (label_mode in LABEL_MODES, "label_mode", f"one of {LABEL_MODES}", label_mode),
-            (
-                np.isfinite(relocate_fraction) and 0 <= relocate_fraction < 1,
-                "relocate_fraction",
-                "a number in [0, 1)",
-                relocate_fraction,
-            ),
-            (
-                assign_backend in ASSIGN_BACKENDS,
-                "assign_backend",
-                f"one of {ASSIGN_BACKENDS}",
-                assign_backend,
-            ),
-        ]
-        for ok, name, expected, value in checks:
-            if not ok:
-                raise ValueError(f"{name} must be {expected}, got {value!r}")
+        options = variant_options(
+            variant,
+            {
+                "alpha": alpha,
+                "max_fit_samples": max_fit_samples,
+                "kmeans_backend": kmeans_backend,
+                "kmeans_max_iter": kmeans_max_iter,
+                "relocate_fraction": relocate_fraction,
+                "minibatch_backend": minibatch_backend,
+                "label_mode": label_mode,
+            },
+        )
+        _check(_is_int(n_clusters) and n_clusters >= 1, "n_clusters", "an integer >= 1", n_clusters)
+        _check(
+            assign_backend in ASSIGN_BACKENDS,
+            "assign_backend",
+            f"one of {ASSIGN_BACKENDS}",
+            assign_backend,
+        )
         super().__init__(
             buffer_size,
             observation_space,
@@ -420,7 +427,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
             defer_first_fit=defer_first_fit,
             nonfinite=nonfinite,
         )
-        self.variant, self.n_clusters, self.alpha = variant, int(n_clusters), float(alpha)
+        self.variant, self.n_clusters, self.options = variant, int(n_clusters), options
         capacity = self.buffer_size * self.n_envs
         if self.n_clusters > capacity:
             warnings.warn(
@@ -428,33 +435,32 @@ class LCERReplayBuffer(MixupReplayBuffer):
                 " no cluster can be fitted and sampling stays uniform",
                 stacklevel=2,
             )
-        if variant == "rm":
-            self.model: RandomMemberClusters | ClusterCenterStats = RandomMemberClusters(
+        self.model: RandomMemberClusters | ClusterCenterStats
+        if isinstance(options, RMOptions):
+            self.alpha = CCOptions.alpha  # unused by RM; kept so that ``buffer.alpha`` reads
+            self.model = RandomMemberClusters(
                 self.n_clusters,
                 capacity,
-                kmeans_backend,
-                kmeans_max_iter,
-                max_fit_samples,
+                options.kmeans_backend,
+                options.kmeans_max_iter,
+                options.max_fit_samples,
                 assign_backend,
-                relocate_fraction,
+                options.relocate_fraction,
             )
         else:
+            self.alpha = float(options.alpha)
             feature_dim = 2 * self.obs_dim + self.action_dim + 1
             self.model = ClusterCenterStats(
                 self.n_clusters,
                 capacity,
                 feature_dim,
                 self.alpha,
-                minibatch_backend,
+                options.minibatch_backend,
                 assign_backend,
-                label_mode,
+                options.label_mode,
             )
 
     @property
     def labels(self) -> np.ndarray:
         """Cluster label of every slot (``-1``: not labeled yet)."""
         return self.model.labels
-
-
-def _is_int(value: object) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)

@@ -19,8 +19,9 @@ rebuilds it, and until then batches are all real.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch as th
@@ -234,6 +235,11 @@ class MBPOReplayBuffer(ModelRolloutMixin, FiniteInputMixin, ReplayBuffer):
     ) -> None:
         if optimize_memory_usage:
             raise ValueError("optimize_memory_usage: not supported by MBPOReplayBuffer")
+        if not isinstance(observation_space, spaces.Box) or len(observation_space.shape) != 1:
+            raise ValueError(
+                "observation_space: MBPOReplayBuffer needs a 1-D gymnasium Box (goal tasks: "
+                f"HerMBPOReplayBuffer), got {observation_space!r}"
+            )
         self.nonfinite = check_policy(nonfinite)
         super().__init__(
             buffer_size,
@@ -315,10 +321,13 @@ class MBPOReplayBuffer(ModelRolloutMixin, FiniteInputMixin, ReplayBuffer):
         if n_real == batch_size:
             return real
         v = self.pool.rows(self.rng.integers(0, self.pool.size, size=batch_size - n_real))
+        normalize = cast(
+            Callable[[np.ndarray, VecNormalize | None], np.ndarray], self._normalize_obs
+        )
         virtual = (
-            self._normalize_obs(v["obs"], env),
+            normalize(v["obs"], env),
             v["action"],
-            self._normalize_obs(v["next_obs"], env),
+            normalize(v["next_obs"], env),
             v["done"],
             self._normalize_reward(v["reward"], env),
         )
@@ -380,7 +389,7 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, FiniteHerMixin, HerReplayBuffer):
             goal_selection_strategy=goal_selection_strategy,
             copy_info_dict=copy_info_dict,
         )
-        dims = {key: observation_space[key].shape[0] for key in observation_space}
+        dims = {key: cast(spaces.Box, sub).shape[0] for key, sub in observation_space.items()}
         self.state_keys = ("observation", "achieved_goal")
         state_dim = dims["observation"] + dims["achieved_goal"]
         act_dim = self.action_dim
@@ -406,7 +415,8 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, FiniteHerMixin, HerReplayBuffer):
 
     def _stored(self) -> tuple[np.ndarray, np.ndarray]:
         """Row and env indices of every transition of a complete episode."""
-        return np.nonzero(self.ep_length > 0)
+        rows, envs = np.nonzero(self.ep_length > 0)
+        return rows, envs
 
     def _state(self, arrays: dict[str, np.ndarray], rows: Any) -> np.ndarray:
         return np.concatenate([arrays[key][rows] for key in self.state_keys], axis=-1)
@@ -454,11 +464,13 @@ class HerMBPOReplayBuffer(ModelRolloutMixin, FiniteHerMixin, HerReplayBuffer):
     def compute_reward(self, achieved: np.ndarray, desired: np.ndarray) -> np.ndarray:
         if self.env is None:
             raise ValueError("HerMBPOReplayBuffer needs the env (set_env) to compute rewards")
-        infos = [{} for _ in range(len(achieved))]
+        infos: list[dict[str, Any]] = [{} for _ in range(len(achieved))]
         rewards = self.env.env_method("compute_reward", achieved, desired, infos, indices=[0])
         return np.asarray(rewards[0], dtype=np.float32)
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:
+    def sample(  # type: ignore[override]  # as SB3's DictReplayBuffer's
+        self, batch_size: int, env: VecNormalize | None = None
+    ) -> DictReplayBufferSamples:
         n_real = self.split_batch(batch_size)
         real = super().sample(n_real, env=env)
         if n_real == batch_size:

@@ -9,7 +9,7 @@ lcer ships permutes its rows, so that each consecutive slice is a fair sample of
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
@@ -19,7 +19,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from lcer.buffers.finite import FiniteHerMixin, check_policy
 
-Samples = ReplayBufferSamples | DictReplayBufferSamples
+Samples = TypeVar("Samples", ReplayBufferSamples, DictReplayBufferSamples)
 
 
 def permute_rows(samples: Samples, order: np.ndarray) -> Samples:
@@ -54,7 +54,9 @@ class ShuffledHerReplayBuffer(FiniteHerMixin, HerReplayBuffer):
         self.nonfinite = check_policy(nonfinite)
         super().__init__(*args, **kwargs)
 
-    def sample(self, batch_size: int, env: VecNormalize | None = None) -> DictReplayBufferSamples:
+    def sample(  # type: ignore[override]  # SB3's HerReplayBuffer's returns dict samples too
+        self, batch_size: int, env: VecNormalize | None = None
+    ) -> DictReplayBufferSamples:
         samples = super().sample(batch_size, env=env)
         return permute_rows(samples, np.random.permutation(batch_size))  # noqa: NPY002
 

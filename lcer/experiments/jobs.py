@@ -149,7 +149,8 @@ class ComputeTimeJob(Job):
             buffer: Any = ModelFitTimer(obs, actions, next_obs, update_every, self.seed)
         else:
             buffer = self._buffer(obs.shape[1], actions.shape[1], update_every)
-        done, info = np.zeros(1, dtype=bool), [{}]
+        done = np.zeros(1, dtype=bool)
+        info: list[dict[str, Any]] = [{}]
         for t in range(self.steps):
             buffer.add(obs[t : t + 1], next_obs[t : t + 1], actions[t : t + 1], [0.0], done, info)
             if t + 1 in self.checkpoints:
@@ -189,7 +190,7 @@ class ComputeTimeJob(Job):
 
         family, kwargs = COMPUTE_TIME_METHODS[self.agent]
         preset = env_preset(self.env)
-        extra = (
+        extra: dict[str, Any] = (
             {"n_clusters": preset["n_clusters"]}
             if family == "lcer"
             else {"n_neighbors": preset["n_neighbors"]}

@@ -16,7 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from lcer.experiments.jobs import Job, Rows, TrainJob
 
@@ -129,9 +129,9 @@ def run_jobs(
     pending = []
     for i, job in enumerate(jobs):
         if job.is_finished(out):
-            outcomes[i] = Outcome(job, job.run(out), skipped=True)  # reads the rows only
+            outcome = outcomes[i] = Outcome(job, job.run(out), skipped=True)  # reads rows only
             if on_done is not None:
-                on_done(outcomes[i])
+                on_done(outcome)
         else:
             pending.append(i)
     cores = sorted(os.sched_getaffinity(0))
@@ -150,7 +150,7 @@ def run_jobs(
                 process.start()
                 sender.close()  # the child's end: EOF here once the child is gone
                 running[receiver] = (i, process, share)
-            for receiver in wait(list(running)):
+            for receiver in cast(list[Connection], wait(list(running))):
                 i, process, share = running.pop(receiver)
                 try:
                     rows, error = receiver.recv()
@@ -161,9 +161,9 @@ def run_jobs(
                 process.join()
                 free.append(share)
                 record_failure(out, jobs[i], error)
-                outcomes[i] = Outcome(jobs[i], rows, error)
+                outcome = outcomes[i] = Outcome(jobs[i], rows, error)
                 if on_done is not None:
-                    on_done(outcomes[i])
+                    on_done(outcome)
     except BaseException:
         # Ctrl-C / SIGTERM: stop the workers now; their runs resume from their checkpoints
         processes = [process for _, process, _ in running.values()]

@@ -114,12 +114,13 @@ class Suite:
 def _cost_rank(agent: str) -> int:
     """Model-based runs first, one-update-per-step runs last: the pool's cores end together
     (the registry's rank; a compute-time method ranks as its replay method)."""
+    from lcer.learners import split_run_label
     from lcer.presets import parse_agent
     from lcer.registry import method_of_compute_time
 
     if agent in COMPUTE_TIME_METHODS:
         return 0 if method_of_compute_time(agent).model_rollouts else 1
-    return parse_agent(agent).cost_rank
+    return parse_agent(split_run_label(agent)[1]).cost_rank
 
 
 def builtin_suites() -> list[str]:

@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+from typing import cast
+
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from lcer.buffers.mbpo import ModelRolloutMixin
 
@@ -15,6 +18,8 @@ class MBPOCallback(BaseCallback):
     :param start_after: first model update once this many real transitions are stored
         (the agent's ``learning_starts`` is the natural choice).
     """
+
+    model: OffPolicyAlgorithm
 
     def __init__(self, start_after: int = 1000, verbose: int = 0) -> None:
         super().__init__(verbose)
@@ -32,7 +37,7 @@ class MBPOCallback(BaseCallback):
             )
 
     def _on_step(self) -> bool:
-        buffer: ModelRolloutMixin = self.model.replay_buffer
+        buffer = cast(ModelRolloutMixin, self.model.replay_buffer)  # _on_training_start checked
         stored = buffer.n_stored
         if stored < self.start_after:
             return True

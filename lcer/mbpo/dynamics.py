@@ -12,6 +12,7 @@ from __future__ import annotations
 import itertools
 import time
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 import torch as th
@@ -155,7 +156,8 @@ class GaussianEnsemble(nn.Module):
         inv_var = th.exp(-logvar)
         nll = (((mean - y) ** 2) * inv_var + logvar).mean(dim=(1, 2)).sum()
         bounds = 0.01 * (self.max_logvar.sum() - self.min_logvar.sum())
-        decay = self.weight_decay * sum((layer.weight**2).sum() for layer in self.hidden)
+        weights = [cast(EnsembleLinear, layer).weight for layer in self.hidden]
+        decay = self.weight_decay * sum(((w**2).sum() for w in weights), start=th.zeros(()))
         loss = nll + bounds + decay
         self.optimizer.zero_grad()
         loss.backward()

@@ -7,6 +7,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from lcer.learners import run_label
 from lcer.reporting.stats import SMOOTHING, ema
 from lcer.rundir import RunDirectory
 
@@ -68,7 +69,8 @@ def collect_runs(folder: str | Path) -> list[RunRecord]:
         kind = "compute-time" if marker.name == "compute_time.json" else "training"
         run = RunDirectory(path)
         rows = run.read_progress()
-        record = RunRecord(meta["env"], meta["agent"], int(meta["seed"]), kind, rows, path)
+        label = run_label(meta.get("algo", "sac"), meta["agent"])  # older runs: SAC
+        record = RunRecord(meta["env"], label, int(meta["seed"]), kind, rows, path)
         # a config without the key was written before the thesis' step counting
         record.count_warmup = kind == "training" and bool(meta.get("count_warmup", True))
         state = run.finished_state() or {}

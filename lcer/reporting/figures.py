@@ -35,7 +35,8 @@ def learning_curves(
             if not runs:
                 continue
             steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
-            raw = [[r.at(s) for s in steps] for r in runs]
+            # every run has every step of the intersection, so no value is missing
+            raw = [np.array([r.at(s) for s in steps], dtype=float) for r in runs]
             mean, q25, q75 = band([ema(curve, SMOOTHING) for curve in raw])
             (line,) = ax.plot(steps, mean, label=agent, color=f"C{i % 10}")
             ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)

@@ -18,7 +18,7 @@ def mean_iqr(values: Sequence[float]) -> tuple[float, float]:
     return float(data.mean()), float(q75 - q25)
 
 
-def ema(values: Sequence[float], weight: float = SMOOTHING) -> np.ndarray:
+def ema(values: Sequence[float] | np.ndarray, weight: float = SMOOTHING) -> np.ndarray:
     """Exponential moving average as TensorBoard smooths: s_0 = x_0,
     s_t = weight * s_(t-1) + (1 - weight) * x_t."""
     if not 0 <= weight < 1:
@@ -30,7 +30,9 @@ def ema(values: Sequence[float], weight: float = SMOOTHING) -> np.ndarray:
     return out
 
 
-def band(curves: Sequence[Sequence[float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def band(
+    curves: Sequence[Sequence[float] | np.ndarray],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per-step mean, q25 and q75 over seeds of equally long curves."""
     data = np.asarray(curves, dtype=float)
     q25, q75 = np.percentile(data, [25, 75], axis=0)

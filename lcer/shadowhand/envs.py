@@ -9,7 +9,7 @@ terminates; the registered time limit (50 / 100 steps) truncates.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -61,7 +61,7 @@ IDENTITY_XYZW = np.array([0.0, 0.0, 0.0, 1.0])
 class ShadowHandEnv(gym.Env, ABC):
     """What the three tasks share: the simulation, the spaces, the step and the reward."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 24}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 24}  # noqa: RUF012 (gymnasium declares an instance attribute)
     goal_size = 0
     robot_size = 40
     threshold: float  # success: goal_distance below it

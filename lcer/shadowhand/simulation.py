@@ -176,7 +176,7 @@ class HandSimulation:
         kw = {"physicsClientId": self.client}
         position, quaternion = self.p.getBasePositionAndOrientation(self.block, **kw)
         linear, angular = self.p.getBaseVelocity(self.block, **kw)
-        return tuple(np.array(v) for v in (position, quaternion, linear, angular))
+        return np.array(position), np.array(quaternion), np.array(linear), np.array(angular)
 
     def place_block(self, position: np.ndarray, axis: np.ndarray, angle: float) -> None:
         kw = {"physicsClientId": self.client}
