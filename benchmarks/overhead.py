@@ -61,6 +61,7 @@ def main() -> None:
             n_clusters=1000,
             termination_fn="Hopper-v5",
             seed=0,
+            defer_first_fit=False,  # refit at every episode end of the stream, as in a run
         )
         add_lcer = fill(buf, data, n)
         update = (buf.cluster_update_time + buf.insert_time) / n
