@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import gymnasium as gym
 import numpy as np
 import pytest
+from conftest import TINY_RUN
 from test_rundir import _row
 
 from lcer.config import resolve_config
@@ -20,16 +21,7 @@ from lcer.rundir import CheckpointWriteError, RunDirectory
 
 FAULTS = "LCER_TEST_FAULTS"  # set: the faulty envs fail at their FAULT_STEP-th step
 FAULT_STEP = 260  # after the checkpoint at policy step 100 (env step 200)
-TINY = {
-    "steps": 300,
-    "learning_starts": 100,
-    "eval_every": 100,
-    "checkpoint_every": 100,
-    "eval_episodes": 1,
-    "net_arch": [16, 16],
-    "batch_size": 16,
-    "framework": "sb3",
-}
+TINY = {**TINY_RUN, "steps": 300, "framework": "sb3"}
 
 
 class FaultyPendulum(gym.Wrapper):

@@ -2,18 +2,11 @@
 failing job is reported without stopping the others."""
 
 import pytest
+from conftest import TINY_RUN
 
 from lcer.experiments.runner import TrainJob, core_shares, run_jobs
 
-TINY = {
-    "steps": 200,
-    "learning_starts": 100,
-    "eval_every": 100,
-    "eval_episodes": 2,
-    "net_arch": [16, 16],
-    "batch_size": 16,
-    "framework": "sb3",
-}
+TINY = {**TINY_RUN, "steps": 200, "eval_episodes": 2, "framework": "sb3"}
 
 
 def test_jobs_run_in_parallel_and_a_rerun_reuses_them(tmp_path):
