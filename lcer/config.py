@@ -43,7 +43,9 @@ class RunConfig:
         default="sac",
         metadata={"help": "learner: sac (the thesis), td3, tqc, crossq or droq (lcer.learners)"},
     )
-    net_arch: list[int] = _opt("hidden units of actor and critics, e.g. 256,256")
+    net_arch: list[int] = _opt(
+        "hidden units of actor and critics, e.g. 256,256 (empty: the learner library's own)"
+    )
     learning_rate: float = _opt("actor, critic and entropy-coefficient learning rate")
     gamma: float = _opt("discount factor")
     tau: float = _opt("Polyak coefficient of the target critics")
@@ -174,6 +176,12 @@ def resolve_config(
             )
         layered["algo"] = named_algo
     own = learner(layered.get("algo", "sac"))
+    unused = [name for name in own.unused if name in layered]
+    if unused:
+        raise ValueError(
+            f"{unused[0]}: algo {own.name!r} has no use for it (lcer/learners.py); leave it out"
+        )
+    values.update(own.settings)  # the learner's own hyperparameters replace the preset's
     # a learner's own update-to-data ratio replaces the schedule of a bare agent name
     learner_utd = own.utd is not None and not spec.names_schedule
     if spec.gradient_steps is not None and not learner_utd:
@@ -279,7 +287,7 @@ def validate(config: RunConfig) -> None:
         raise ValueError(
             f"target_entropy must be a number, 'auto' or 'fixed', got {config.target_entropy!r}"
         )
-    if not config.net_arch or any(int(h) < 1 for h in config.net_arch):
+    if any(int(h) < 1 for h in config.net_arch):  # empty: the learner library's own
         raise ValueError(f"net_arch must list positive layer sizes, got {config.net_arch!r}")
     if config.checkpoint_every % config.eval_every:
         raise ValueError(

@@ -32,10 +32,10 @@ class Learner:
     summary: str  # the README's learner table
     source: str  # where its own hyperparameters come from
     utd: int | None = None  # its own gradient steps per env step; None: the method's preset
-    learning_rate: float | None = None  # its own; None: the run's (Table B.1)
-    takes_tau: bool = True  # has target networks (Polyak ``tau``)
-    takes_entropy: bool = True  # SAC's entropy coefficient settings of the run
-    own_networks: bool = False  # its library's default networks instead of ``net_arch``
+    # RunConfig values it replaces in the env preset (a flag or config file still overrides
+    # them); ``net_arch = []``: its library's own networks
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    unused: tuple[str, ...] = ()  # RunConfig settings it has no use for: giving one is an error
     kwargs: Mapping[str, Any] = field(default_factory=dict)  # its own constructor keywords
     policy_kwargs: Mapping[str, Any] = field(default_factory=dict)
     action_noise_std: float | None = None  # Gaussian exploration noise (deterministic actors)
@@ -72,8 +72,8 @@ LEARNERS: dict[str, Learner] = {
             # noise 0.2 clipped at 0.5, Gaussian exploration noise 0.1; the run's 256x256
             # networks (SBX's TD3 default; SB3's is the paper's 400x300)
             source="Fujimoto et al. 2018 (ICML); SB3/SBX TD3 defaults",
-            learning_rate=1e-3,
-            takes_entropy=False,
+            settings={"learning_rate": 1e-3},
+            unused=("ent_coef_init", "target_entropy"),
             kwargs={"policy_delay": 2, "target_policy_noise": 0.2, "target_noise_clip": 0.5},
             action_noise_std=0.1,
         ),
@@ -92,13 +92,17 @@ LEARNERS: dict[str, Learner] = {
             classes={"sbx": "sbx:CrossQ", "sb3": "sb3_contrib:CrossQ"},
             summary="CrossQ: batch-renormalized wide critics, no target network, UTD 1",
             # Bhatt et al. 2024: lr 1e-3, Adam beta1 0.5, policy delay 3, 2048-unit critics
-            # with batch renormalization and no target network (the libraries' defaults)
+            # with batch renormalization and no target network, alpha learned from 1 towards
+            # -dim(A) (the libraries' defaults)
             source="Bhatt et al. 2024 (ICLR); SBX/sb3-contrib CrossQ defaults",
             utd=1,
-            learning_rate=1e-3,
-            takes_tau=False,
-            takes_entropy=False,
-            own_networks=True,
+            settings={
+                "learning_rate": 1e-3,
+                "net_arch": [],
+                "ent_coef_init": 1.0,
+                "target_entropy": "auto",
+            },
+            unused=("tau",),
             kwargs={"policy_delay": 3},
         ),
         Learner(

@@ -210,15 +210,16 @@ def build_model(config: RunConfig, env: Any) -> Any:
 
 
 def learner_arguments(config: RunConfig, env: Any) -> dict[str, Any]:
-    """The learner's own keywords (:mod:`lcer.learners`): SAC takes the run's learning rate,
-    target smoothing, entropy settings and networks; the others replace what they own."""
+    """The learner's keywords: the run's learning rate, target smoothing, entropy settings
+    and networks (where the learner has them; its own replaced the preset's in
+    :func:`lcer.config.resolve_config`) and its own constructor keywords."""
     own = config.learner
-    kwargs: dict[str, Any] = {"learning_rate": own.learning_rate or config.learning_rate}
-    if own.takes_tau:
+    kwargs: dict[str, Any] = {"learning_rate": config.learning_rate}
+    if "tau" not in own.unused:
         kwargs["tau"] = config.tau
-    if own.takes_entropy:
+    if "target_entropy" not in own.unused:
         kwargs.update(entropy_arguments(config))
-    policy_kwargs = {} if own.own_networks else {"net_arch": list(config.net_arch)}
+    policy_kwargs: dict[str, Any] = {"net_arch": list(config.net_arch)} if config.net_arch else {}
     policy_kwargs.update(own.policy_kwargs)
     if policy_kwargs:
         kwargs["policy_kwargs"] = policy_kwargs

@@ -161,3 +161,19 @@ def test_a_learner_without_dict_observations_refuses_goal_tasks():
 
 def test_the_readme_learner_table_is_the_registry():
     assert learner_table() in README.read_text(encoding="utf-8")
+
+
+def test_the_run_records_the_learners_own_settings_and_a_flag_still_wins():
+    config = resolve_config("Hopper-v5", "lcer-rm", {"algo": "crossq"})
+    own = (config.learning_rate, config.net_arch, config.ent_coef_init, config.target_entropy)
+    assert own == (1e-3, [], 1.0, "auto")
+    assert resolve_config("Hopper-v5", "lcer-rm", {"algo": "td3"}).learning_rate == 1e-3
+    assert resolve_config("Hopper-v5", "lcer-rm", {"algo": "tqc"}).learning_rate == 3e-4
+    mine = resolve_config(
+        "Hopper-v5", "lcer-rm", {"algo": "crossq", "learning_rate": 3e-4, "net_arch": [64, 64]}
+    )
+    assert (mine.learning_rate, mine.net_arch) == (3e-4, [64, 64])
+    with pytest.raises(ValueError, match="^tau: algo 'crossq' has no use for it"):
+        resolve_config("Hopper-v5", "lcer-rm", {"algo": "crossq", "tau": 0.01})
+    with pytest.raises(ValueError, match="^target_entropy: algo 'td3' has no use for it"):
+        resolve_config("Hopper-v5", "lcer-rm", {"algo": "td3", "target_entropy": -1.0})

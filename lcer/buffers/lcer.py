@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -317,7 +318,7 @@ class CCOptions:
 VARIANT_OPTIONS: dict[str, type[RMOptions] | type[CCOptions]] = {"rm": RMOptions, "cc": CCOptions}
 
 
-def variant_options(variant: str, given: dict[str, object]) -> RMOptions | CCOptions:
+def variant_options(variant: str, given: dict[str, Any]) -> RMOptions | CCOptions:
     """The chosen variant's options from the keywords a caller set (``None``: default)."""
     if variant not in VARIANT_OPTIONS:
         raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
@@ -334,7 +335,7 @@ def variant_options(variant: str, given: dict[str, object]) -> RMOptions | CCOpt
                 f"{name} applies to variant={other!r} only, and variant={variant!r} was "
                 f"chosen; leave {name} out"
             )
-    return own(**{k: v for k, v in given.items() if v is not None and k in fields})  # type: ignore[arg-type]
+    return own(**{k: v for k, v in given.items() if v is not None and k in fields})
 
 
 class LCERReplayBuffer(MixupReplayBuffer):
