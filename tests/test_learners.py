@@ -173,7 +173,7 @@ def test_the_run_records_the_learners_own_settings_and_a_flag_still_wins():
         "Hopper-v5", "lcer-rm", {"algo": "crossq", "learning_rate": 3e-4, "net_arch": [64, 64]}
     )
     assert (mine.learning_rate, mine.net_arch) == (3e-4, [64, 64])
-    with pytest.raises(ValueError, match="^tau: algo 'crossq' has no use for it"):
+    with pytest.raises(ValueError, match=r"^tau: algo 'crossq' has no use for it"):
         resolve_config("Hopper-v5", "lcer-rm", {"algo": "crossq", "tau": 0.01})
-    with pytest.raises(ValueError, match="^target_entropy: algo 'td3' has no use for it"):
+    with pytest.raises(ValueError, match=r"^target_entropy: algo 'td3' has no use for it"):
         resolve_config("Hopper-v5", "lcer-rm", {"algo": "td3", "target_entropy": -1.0})

@@ -29,7 +29,11 @@ def write_runs(folder, suite=True):
         (path / "config.json").write_text(json.dumps(meta))
         run = RunDirectory(path)
         for i, value in enumerate(values):
-            run.append_progress({"timesteps": 1000 * (i + 1), "eval_mean": value})
+            row = {"timesteps": 1000 * (i + 1), "eval_mean": value}
+            row["gradient_steps"] = 1000 * (i + 1)
+            row["wall_time_s"] = 60.0 * (i + 1) * (seed + 1)
+            row["cluster_update_time_s"] = 3.0 * (i + 1) if agent == "lcer-rm" else 0.0
+            run.append_progress(row)
     if suite:
         info = {
             "name": "locomotion-ip",
@@ -79,6 +83,9 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert "Steps include the random warm-up" in report  # these configs predate the protocol
     assert "| sac | 92 (12) | 77 (14) | 948 (27) |" in report  # the thesis' full row
     assert "v5" in report and "v2" in report
+    # per run: wall time 600 s = 0.17 h, 2.0 min per 1k steps, 15 s of it cluster updates
+    assert "| InvertedPendulum-v5 | lcer-rm | 1 | 5000 | 5000 | 0.17 | 2.0 | 15 | 2.5% |" in report
+    assert "| InvertedPendulum-v5 | sac | 2 | 5000 | 5000 | 0.25 | 3.0 | 0 | 0.0% |" in report
     for name in ("learning_curves.png", "learning_curves.svg"):
         assert (tmp_path / "rep" / name).stat().st_size > 1000
     assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
@@ -133,3 +140,14 @@ def test_a_cell_with_fewer_seeds_says_how_many(tmp_path):
     assert "| agent | 5k μ EMA | 5k μ | 5k IQR | 5k seeds | 5k thesis μ |" in text
     assert "| sac | " in text and " | 2 | 92 |" in text  # 2 of 3 seeds, then the thesis' μ
     assert "| lcer-rm | 401 | 767 | 300 | 3 | 903 |" in text
+
+
+def test_a_run_under_another_learner_is_reported_under_its_label(tmp_path):
+    path = tmp_path / "Hopper-v5_crossq+lcer-rm_s0"
+    path.mkdir()
+    meta = {"env": "Hopper-v5", "agent": "lcer-rm", "algo": "crossq", "seed": 0}
+    (path / "config.json").write_text(json.dumps(meta))
+    RunDirectory(path).append_progress({"timesteps": 1000, "eval_mean": 42.0})
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    (row,) = csv.DictReader((tmp_path / "rep" / "tables.csv").open())
+    assert (row["agent"], float(row["mean"])) == ("crossq/lcer-rm", 42.0)

@@ -111,8 +111,43 @@ def _report_text(
         lines += [table.markdown(), ""]
         if table_id:
             lines += _thesis_only(table, table_id)
+    if not compute:
+        lines += _run_times(records)
     lines += ["## Versions", "", VERSION_NOTE, ""]
     return "\n".join(lines)
+
+
+def _run_times(records: list[RunRecord]) -> list[str]:
+    """One row per run: how far it got, its wall time and the cluster update's share."""
+    lines = [
+        "## Runs",
+        "",
+        "Wall time of the run so far (training, evaluation and checkpoints; each run on one "
+        "core), and the share of it spent in the cluster update (LCER's k-means, NMER's "
+        "neighbour search, MBPO's model fits and rollouts).",
+        "",
+        "| env | agent | seed | steps | gradient steps | wall time: h | per 1k steps: min "
+        "| cluster update: s | cluster update share |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def cell(value: float, text: str) -> str:
+        return "-" if value != value else text  # a column older runs do not have
+
+    for r in sorted(records, key=lambda r: (r.env, r.agent, r.seed)):
+        last = {key: float(value) for key, value in r.rows[-1].items()}
+        nan = float("nan")
+        steps, wall = int(last["timesteps"]), last.get("wall_time_s", nan)
+        update, grads = last.get("cluster_update_time_s", nan), last.get("gradient_steps", nan)
+        cells = [
+            cell(grads, f"{grads:.0f}"),
+            cell(wall, f"{wall / 3600:.2f}"),
+            cell(wall, f"{wall / 60 / max(steps / 1000, 1e-9):.1f}"),
+            cell(update, f"{update:.0f}"),
+            cell(update / wall, f"{100 * update / wall:.1f}%"),
+        ]
+        lines.append(f"| {r.env} | {r.agent} | {r.seed} | {steps} | {' | '.join(cells)} |")
+    return [*lines, ""]
 
 
 def _protocol_line(records: list[RunRecord]) -> str:
