@@ -153,6 +153,27 @@ def test_an_unsupported_combination_is_a_one_line_error(agent, overrides, messag
         resolve_config("Hopper-v5", agent, overrides)
 
 
+GOAL_PAIRS = [
+    (algo, framework)
+    for algo, item in LEARNERS.items()
+    if algo != "sac"
+    for framework in item.classes
+    if (algo, framework) != ("crossq", "sb3")  # no MultiInputPolicy: the test below
+]
+
+
+@pytest.mark.parametrize("algo,framework", GOAL_PAIRS)
+def test_her_lcer_trains_under_every_learner_with_dict_observations(tmp_path, algo, framework):
+    settings = {**TINY_RUN, "gradient_steps": 2, "train_every": "step"}
+    result = train(
+        "FetchReach-v4", "her-lcer-rm", steps=100, out=tmp_path, progress=False,
+        framework=framework, algo=algo, **settings,
+    )  # fmt: skip
+    (row,) = result.rows
+    assert row["gradient_steps"] == 2 * 99 and row["cluster_updates"] > 0
+    assert 0 <= row["eval_success_rate"] <= 1
+
+
 def test_a_learner_without_dict_observations_refuses_goal_tasks():
     config = resolve_config("FetchReach-v4", "her-lcer-rm", {"algo": "crossq", "framework": "sb3"})
     with pytest.raises(ValueError, match="no MultiInputPolicy"):
