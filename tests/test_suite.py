@@ -261,6 +261,9 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             hopper = load_suite("locomotion-hopper").scale("first")
             assert suite.scale("first")["steps"] == hopper["steps"]
             assert {"sac-utd20", "lcer-rm"} <= set(hopper["agents"]) & set(suite.agents)
+            order = [job.agent for job in suite.jobs("first") if job.seed == 0]
+            assert order[:2] == ["droq/sac", "droq/lcer-rm"]  # a learner's UTD 20: early
+            assert order[-2:] == ["crossq/sac", "crossq/lcer-rm"]  # its UTD 1: the cheapest
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name

@@ -114,13 +114,18 @@ class Suite:
 def _cost_rank(agent: str) -> int:
     """Model-based runs first, one-update-per-step runs last: the pool's cores end together
     (the registry's rank; a compute-time method ranks as its replay method)."""
-    from lcer.learners import split_run_label
+    from lcer.learners import learner, split_run_label
     from lcer.presets import parse_agent
     from lcer.registry import method_of_compute_time
 
     if agent in COMPUTE_TIME_METHODS:
         return 0 if method_of_compute_time(agent).model_rollouts else 1
-    return parse_agent(split_run_label(agent)[1]).cost_rank
+    algo, name = split_run_label(agent)
+    spec = parse_agent(name)
+    own_utd = learner(algo).utd if algo is not None else None
+    if own_utd is not None and not spec.names_schedule and not spec.method.model_rollouts:
+        return 1 if own_utd > 1 else 2  # the learner's own schedule decides the cost
+    return spec.cost_rank
 
 
 def builtin_suites() -> list[str]:
