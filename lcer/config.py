@@ -183,7 +183,7 @@ def resolve_config(
         )
     values.update(own.settings)  # the learner's own hyperparameters replace the preset's
     # a learner's own update-to-data ratio replaces the schedule of a bare agent name
-    learner_utd = own.utd is not None and not spec.names_schedule
+    learner_utd = own.replaces_schedule(spec)
     if spec.gradient_steps is not None and not learner_utd:
         for key in ("gradient_steps", "train_every"):
             if key in layered:

@@ -18,7 +18,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    from lcer.presets import AgentSpec
 
 SB3 = "stable_baselines3"
 
@@ -41,6 +44,14 @@ class Learner:
     action_noise_std: float | None = None  # Gaussian exploration noise (deterministic actors)
     weighted_loss: bool = False  # PER's importance-weighted critic loss exists for it
     unsupported: Mapping[str, str] = field(default_factory=dict)  # framework -> why not
+
+    def replaces_schedule(self, spec: AgentSpec) -> bool:
+        """Whether its own UTD replaces the agent's schedule (a bare name: every method)."""
+        return self.utd is not None and not spec.names_schedule
+
+    def takes(self, setting: str) -> bool:
+        """Whether the run's ``setting`` (``tau``, ``target_entropy``, ...) applies to it."""
+        return setting not in self.unused
 
     def agent_class_path(self, framework: str) -> str:
         """The ``"module:Class"`` of this learner in ``framework``; a clear error if none."""

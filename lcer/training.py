@@ -110,7 +110,7 @@ def task_env(config: RunConfig, render_mode: str | None = None) -> Any:
 def check_runnable(config: RunConfig) -> None:
     """Errors that need the env: agent and observation kind, a missing termination function."""
     spec = config.agent_spec
-    if spec.her and "MultiInputPolicy" not in getattr(learner_class(config), "policy_aliases", {}):
+    if spec.her and "MultiInputPolicy" not in getattr(agent_class(config), "policy_aliases", {}):
         raise ValueError(
             f"algo {config.algo!r} in {config.framework} takes no Dict observations (its "
             f"library has no MultiInputPolicy), and agent {config.agent!r} needs them; "
@@ -215,9 +215,9 @@ def learner_arguments(config: RunConfig, env: Any) -> dict[str, Any]:
     :func:`lcer.config.resolve_config`) and its own constructor keywords."""
     own = config.learner
     kwargs: dict[str, Any] = {"learning_rate": config.learning_rate}
-    if "tau" not in own.unused:
+    if own.takes("tau"):
         kwargs["tau"] = config.tau
-    if "target_entropy" not in own.unused:
+    if own.takes("target_entropy"):
         kwargs.update(entropy_arguments(config))
     policy_kwargs: dict[str, Any] = {"net_arch": list(config.net_arch)} if config.net_arch else {}
     policy_kwargs.update(own.policy_kwargs)

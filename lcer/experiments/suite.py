@@ -121,10 +121,9 @@ def _cost_rank(agent: str) -> int:
     if agent in COMPUTE_TIME_METHODS:
         return 0 if method_of_compute_time(agent).model_rollouts else 1
     algo, name = split_run_label(agent)
-    spec = parse_agent(name)
-    own_utd = learner(algo).utd if algo is not None else None
-    if own_utd is not None and not spec.names_schedule and not spec.method.model_rollouts:
-        return 1 if own_utd > 1 else 2  # the learner's own schedule decides the cost
+    spec, own = parse_agent(name), learner(algo or "sac")
+    if own.replaces_schedule(spec) and not spec.method.model_rollouts:
+        return 1 if (own.utd or 1) > 1 else 2  # the learner's own schedule decides the cost
     return spec.cost_rank
 
 

@@ -135,8 +135,7 @@ def _run_times(records: list[RunRecord]) -> list[str]:
         return "-" if value != value else text  # a column older runs do not have
 
     for r in sorted(records, key=lambda r: (r.env, r.agent, r.seed)):
-        last = {key: float(value) for key, value in r.rows[-1].items()}
-        nan = float("nan")
+        last, nan = r.rows[-1], float("nan")
         steps, wall = int(last["timesteps"]), last.get("wall_time_s", nan)
         update, grads = last.get("cluster_update_time_s", nan), last.get("gradient_steps", nan)
         cells = [
