@@ -66,6 +66,30 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
     run.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or auto)")
     run.add_argument("--cpus-per-run", type=int, default=1, help="Ray: CPUs each run declares")
     run.add_argument("--gpus-per-run", type=float, default=0, help="Ray: GPUs each run declares")
+    run.add_argument(
+        "--agents",
+        type=_name_list,
+        help="run only these of the suite's agents, comma-separated (e.g. sac-utd20,lcer-rm)",
+    )
+    run.add_argument(
+        "--seeds", type=_seed_list, help="run only these of the suite's seeds, e.g. 1,2"
+    )
+
+
+def _name_list(text: str) -> list[str]:
+    names = [name.strip() for name in text.split(",") if name.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError("expected comma-separated names, e.g. sac-utd20,lcer-rm")
+    return names
+
+
+def _seed_list(text: str) -> list[int]:
+    try:
+        return [int(seed) for seed in _name_list(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated integers, e.g. 1,2; got {text!r}"
+        ) from None
 
 
 def _report_parser(sub: argparse._SubParsersAction) -> None:
@@ -185,6 +209,8 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             cpus_per_run=args.cpus_per_run,
             gpus_per_run=args.gpus_per_run,
             log=lambda line: print(line, flush=True),
+            agents=args.agents,
+            seeds=args.seeds,
         )
     except KeyboardInterrupt:
         print("\nlcer suite: interrupted; rerun the same command to resume", file=sys.stderr)

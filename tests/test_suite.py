@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 from conftest import default_sigint
 
+from lcer.cli import main as cli_main
 from lcer.experiments.jobs import ComputeTimeJob
 from lcer.experiments.suite import builtin_suites, check_same_suite, load_suite, run_suite
 from lcer.reporting.thesis import thesis_cells, thesis_checkpoints
@@ -59,6 +60,32 @@ def test_tiny_suite_runs_locally_and_a_rerun_skips_every_run(tmp_path):
     assert stamps(out) == before
     with pytest.raises(ValueError, match="holds another suite or scale \\(steps, checkpoints"):
         run_suite(tiny_suite(tmp_path, steps=400), out=out)
+
+
+def test_a_chosen_cell_runs_alone_and_the_full_suite_then_reuses_it(tmp_path, capsys):
+    out = tmp_path / "out"
+    first = run_suite(tiny_suite(tmp_path), out=out, workers=1, agents=["lcer-rm"], seeds=[1])
+    assert [(o.job.name, o.ok) for o in first] == [("InvertedPendulum-v5_lcer-rm_s1", True)]
+    assert sorted(p.name for p in out.iterdir() if p.is_dir()) == [first[0].job.name]
+    rest = run_suite(tiny_suite(tmp_path), out=out, workers=1)
+    assert {o.job.name: o.skipped for o in rest} == {
+        f"InvertedPendulum-v5_{a}_s{s}": (a, s) == ("lcer-rm", 1)
+        for a in ("sac", "lcer-rm")
+        for s in (0, 1)
+    }
+    with pytest.raises(ValueError, match="has no agent per, nmer; it has sac, lcer-rm"):
+        run_suite(tiny_suite(tmp_path), out=out, agents=["per", "sac", "nmer"])
+    with pytest.raises(ValueError, match="has no seed 7; it has 0, 1"):
+        run_suite(tiny_suite(tmp_path), out=out, seeds=[7])
+    for flags, message in (
+        (["--agents", "lcer-xx"], "has no agent lcer-xx"),
+        (["--seeds", "1,x"], "expected comma-separated integers"),
+        (["--agents", ","], "expected comma-separated names"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            cli_main(["suite", "run", str(tiny_suite(tmp_path)), "--out", str(out), *flags])
+        assert exit_info.value.code == 2
+        assert message in capsys.readouterr().err
 
 
 def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):

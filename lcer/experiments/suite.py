@@ -83,6 +83,24 @@ class Suite:
         jobs.sort(key=lambda job: (self.seeds.index(job.seed), _cost_rank(job.agent)))
         return jobs
 
+    def select(self, scale: str, agents: list[str] | None, seeds: list[int] | None) -> list[Job]:
+        """The jobs of ``scale`` whose agent and seed were asked for (``None``: all), in the
+        suite's order; a name or seed the suite does not have is an error that lists its own."""
+        jobs = self.jobs(scale)
+        known_agents = self.scale(scale).get("agents", self.agents)
+        for asked, known, what in ((agents, known_agents, "agent"), (seeds, self.seeds, "seed")):
+            missing = [item for item in asked or () if item not in known]
+            if missing:
+                raise ValueError(
+                    f"suite {self.name!r} ({scale}) has no {what} "
+                    f"{', '.join(map(str, missing))}; it has {', '.join(map(str, known))}"
+                )
+        return [
+            job
+            for job in jobs
+            if (agents is None or job.agent in agents) and (seeds is None or job.seed in seeds)
+        ]
+
     def check(self, scale: str) -> None:
         """Resolve every run's configuration now, so a bad suite fails before any run."""
         for job in self.jobs(scale):
@@ -263,18 +281,33 @@ def run_suite(
     cpus_per_run: int = 1,
     gpus_per_run: float = 0,
     log: Any = None,
+    agents: list[str] | None = None,
+    seeds: list[int] | None = None,
 ) -> list[Any]:
     """Run every job of ``suite`` at ``scale`` into ``out`` (default ``results/NAME-SCALE``);
-    the ``Outcome`` of each. Configurations are checked before the first run starts."""
+    the ``Outcome`` of each. Configurations are checked before the first run starts.
+
+    ``agents`` / ``seeds`` run only those of the suite's cells (e.g. the key pair's seeds
+    first); the folder stays the suite's, and a later full run reuses what they finished."""
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     suite.check(scale)
+    suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
     out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_use(out):
         return _run_suite_in(
-            suite, scale, out, workers, backend, address, cpus_per_run, gpus_per_run, log
+            suite,
+            scale,
+            out,
+            workers,
+            backend,
+            address,
+            cpus_per_run,
+            gpus_per_run,
+            log,
+            (agents, seeds),
         )
 
 
@@ -313,6 +346,7 @@ def _run_suite_in(
     cpus_per_run: int,
     gpus_per_run: float,
     log: Any,
+    selection: tuple[list[str] | None, list[int] | None] = (None, None),
 ) -> list[Any]:
     from lcer.experiments.runner import run_jobs
 
@@ -321,9 +355,10 @@ def _run_suite_in(
     if recorded.is_file():
         check_same_suite(json.loads(recorded.read_text()), json.loads(described), out)
     recorded.write_text(described + "\n", encoding="utf-8")
-    jobs = suite.jobs(scale)
+    jobs = suite.select(scale, *selection)
     say = log or (lambda line: None)
-    say(f"suite {suite.name} ({scale}): {len(jobs)} runs into {out}")
+    chosen = "" if selection == (None, None) else f" (of {len(suite.jobs(scale))})"
+    say(f"suite {suite.name} ({scale}): {len(jobs)} runs{chosen} into {out}")
 
     def done(outcome: Any) -> None:
         state = "reused" if outcome.skipped else ("done" if outcome.ok else "FAILED")
