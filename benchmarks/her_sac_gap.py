@@ -3,8 +3,9 @@
 The thesis' HER+SAC is "vanilla SAC, adapted to work with HER, code based on TianhongDai"
 (Table 5.1): the DDPG+HER code of ``TianhongDai/hindsight-experience-replay``. That code, like
 the HER paper's baselines, clips the critic's TD target to [-1 / (1 - γ), 0], the range of
-returns a -1/0 sparse reward allows, and its targets track the online nets by one soft update
-of 1 - 0.95 after each cycle of 40 gradient steps (2 episodes). Table B.3 lists neither. This
+returns a -1/0 sparse reward allows; its targets track the online nets by one soft update
+of 1 - 0.95 after each cycle of 40 gradient steps (2 episodes); and its goal normalizer is
+fitted on HER-relabelled goals. Table B.3 lists none of these. This
 script trains HER+SAC side by side, same seeds, with and without these two details, to say
 how much of the gap they explain:
 
@@ -12,7 +13,10 @@ how much of the gap they explain:
 - ``her-sac + clip``: the same with the TD target clipped to [-1 / (1 - γ), 0];
 - ``her-sac + clip + cycle targets``: also the target nets' pace of the reference code: its
   one soft update of 0.05 per 40 gradient steps, as a per-step τ of 1 - 0.95^(1/40) = 0.00128
-  (SBX updates the targets after every gradient step).
+  (SBX updates the targets after every gradient step);
+- ``her-sac + shared goal statistics``: achieved and desired goals normalized with one running
+  mean and std, as the reference code's goal normalizer (fitted on HER-relabelled goals),
+  instead of VecNormalize's one per key.
 
     python benchmarks/her_sac_gap.py [--env ShadowHandReachHard-v1] [--seeds 0 1 2]
         [--steps 10000] [--out results/her-sac-gap]
@@ -32,6 +36,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from stable_baselines3.common.vec_env import VecNormalize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -85,19 +90,35 @@ def clipped_target_sac() -> type:
     return ClippedTargetSAC
 
 
+class SharedGoalStatistics(VecNormalize):
+    """SB3's ``VecNormalize`` with one running mean/std for achieved and desired goals, as the
+    reference code's goal normalizer, which is fitted on HER-relabelled goals (mostly achieved
+    ones), instead of one per key (a desired goal relabelled by HER is then normalized with the
+    desired goals' statistics, which the fixed goal poses make narrow). Module level: the
+    run's checkpoints pickle it."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.obs_rms["desired_goal"] = self.obs_rms["achieved_goal"]
+
+
 @contextmanager
-def learner_of(variant: dict[str, Any]) -> Iterator[None]:
-    """Make lcer's training build (and reload) the variant's SAC class."""
+def patched(variant: dict[str, Any]) -> Iterator[None]:
+    """Make lcer's training build (and reload) the variant's SAC class and normalizer."""
+    import stable_baselines3.common.vec_env as vec_env
+
     import lcer.training as training
 
-    original = training.agent_class
+    original_class, original_normalize = training.agent_class, vec_env.VecNormalize
     if variant.get("clip"):
         cls = clipped_target_sac()
         training.agent_class = lambda config: cls  # type: ignore[assignment]
+    if variant.get("shared_goal_statistics"):
+        vec_env.VecNormalize = SharedGoalStatistics  # type: ignore[misc]
     try:
         yield
     finally:
-        training.agent_class = original
+        training.agent_class, vec_env.VecNormalize = original_class, original_normalize
 
 
 VARIANTS: dict[str, dict[str, Any]] = {
@@ -105,6 +126,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "her-sac + clip": {"clip": True},
     # one soft update of 0.05 per 40 gradient steps has the time constant of 1 - 0.95^(1/40)
     "her-sac + clip + cycle targets": {"clip": True, "tau": 1 - 0.95 ** (1 / 40)},
+    "her-sac + shared goal statistics": {"shared_goal_statistics": True},
 }
 
 
@@ -115,7 +137,7 @@ def run_variant(name: str, env: str, seed: int, steps: int, out: Path) -> list[t
     variant = VARIANTS[name]
     run_name = f"{env}_{name.replace(' + ', '+').replace(' ', '-')}_s{seed}"
     path = out / run_name
-    with learner_of(variant):
+    with patched(variant):
         if (path / "config.json").is_file():
             if not (path / "state.json").is_file():
                 training.resume(path, progress=False)
