@@ -9,14 +9,15 @@ fitted on HER-relabelled goals. Table B.3 lists none of these. This
 script trains HER+SAC side by side, same seeds, with and without these two details, to say
 how much of the gap they explain:
 
-- ``her-sac``: lcer's HER+SAC (Table B.3: SBX SAC, τ 0.005 after every gradient step);
+- ``her-sac``: lcer's HER+SAC as it was (Table B.3: SBX SAC, τ 0.005 after every gradient
+  step; SB3's ``VecNormalize``, one mean/std per key: ``goal_statistics = "per-key"``);
 - ``her-sac + clip``: the same with the TD target clipped to [-1 / (1 - γ), 0];
 - ``her-sac + clip + cycle targets``: also the target nets' pace of the reference code: its
   one soft update of 0.05 per 40 gradient steps, as a per-step τ of 1 - 0.95^(1/40) = 0.00128
   (SBX updates the targets after every gradient step);
 - ``her-sac + shared goal statistics``: achieved and desired goals normalized with one running
   mean and std, as the reference code's goal normalizer (fitted on HER-relabelled goals),
-  instead of VecNormalize's one per key.
+  instead of VecNormalize's one per key: lcer's default since (``lcer/normalization.py``).
 
     python benchmarks/her_sac_gap.py [--env ShadowHandReachHard-v1] [--seeds 0 1 2]
         [--steps 10000] [--out results/her-sac-gap]
@@ -36,7 +37,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from stable_baselines3.common.vec_env import VecNormalize
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -90,43 +90,31 @@ def clipped_target_sac() -> type:
     return ClippedTargetSAC
 
 
-class SharedGoalStatistics(VecNormalize):
-    """SB3's ``VecNormalize`` with one running mean/std for achieved and desired goals, as the
-    reference code's goal normalizer, which is fitted on HER-relabelled goals (mostly achieved
-    ones), instead of one per key (a desired goal relabelled by HER is then normalized with the
-    desired goals' statistics, which the fixed goal poses make narrow). Module level: the
-    run's checkpoints pickle it."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self.obs_rms["desired_goal"] = self.obs_rms["achieved_goal"]
-
-
 @contextmanager
 def patched(variant: dict[str, Any]) -> Iterator[None]:
-    """Make lcer's training build (and reload) the variant's SAC class and normalizer."""
-    import stable_baselines3.common.vec_env as vec_env
-
+    """Make lcer's training build (and reload) the variant's SAC class."""
     import lcer.training as training
 
-    original_class, original_normalize = training.agent_class, vec_env.VecNormalize
+    original = training.agent_class
     if variant.get("clip"):
         cls = clipped_target_sac()
         training.agent_class = lambda config: cls  # type: ignore[assignment]
-    if variant.get("shared_goal_statistics"):
-        vec_env.VecNormalize = SharedGoalStatistics  # type: ignore[misc]
     try:
         yield
     finally:
-        training.agent_class, vec_env.VecNormalize = original_class, original_normalize
+        training.agent_class = original
 
 
+PER_KEY = {"goal_statistics": "per-key"}  # lcer's goal normalization before the fix
 VARIANTS: dict[str, dict[str, Any]] = {
-    "her-sac": {},
-    "her-sac + clip": {"clip": True},
+    "her-sac": {"settings": PER_KEY},
+    "her-sac + clip": {"clip": True, "settings": PER_KEY},
     # one soft update of 0.05 per 40 gradient steps has the time constant of 1 - 0.95^(1/40)
-    "her-sac + clip + cycle targets": {"clip": True, "tau": 1 - 0.95 ** (1 / 40)},
-    "her-sac + shared goal statistics": {"shared_goal_statistics": True},
+    "her-sac + clip + cycle targets": {
+        "clip": True,
+        "settings": {**PER_KEY, "tau": 1 - 0.95 ** (1 / 40)},
+    },
+    "her-sac + shared goal statistics": {"settings": {"goal_statistics": "shared"}},
 }
 
 
@@ -142,7 +130,7 @@ def run_variant(name: str, env: str, seed: int, steps: int, out: Path) -> list[t
             if not (path / "state.json").is_file():
                 training.resume(path, progress=False)
         else:
-            overrides = {"tau": variant["tau"]} if "tau" in variant else {}
+            overrides = variant.get("settings", {})
             training.train(
                 env,
                 "her-sac",

@@ -17,6 +17,7 @@ from typing import Any
 from lcer.buffers.finite import NONFINITE_POLICIES
 from lcer.envs import check_env_id
 from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
+from lcer.normalization import GOAL_STATISTICS
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
 FRAMEWORKS = ("sbx", "sb3")
@@ -82,6 +83,13 @@ class RunConfig:
     eval_episodes: int = _opt("deterministic evaluation episodes")
     checkpoint_every: int = _opt("checkpoint model + buffer every this many steps")
     device: str = field(default="auto", metadata={"help": "torch/jax device (sb3: cpu, cuda)"})
+    goal_statistics: str = field(
+        default="per-key",  # what a run written before this field had
+        metadata={
+            "help": "with normalize_observations on a goal task: 'shared' (one mean/std for "
+            "achieved and desired goals, as HER's reference code; the presets) or 'per-key'"
+        },
+    )
     nonfinite: str = field(
         default="raise",
         metadata={"help": "a transition with NaN or inf: 'raise' (stop) or 'skip' (drop, count)"},
@@ -277,6 +285,10 @@ def validate(config: RunConfig) -> None:
             f"algo {config.algo!r} with agent {config.agent!r}: PER's importance-weighted "
             "critic loss is implemented for SAC only (--algo sac)"
         )
+    if config.goal_statistics not in GOAL_STATISTICS:
+        raise ValueError(
+            f"goal_statistics must be one of {GOAL_STATISTICS}, got {config.goal_statistics!r}"
+        )
     if config.nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):
@@ -349,6 +361,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "algo": ALGOS,
             "train_every": ("step", "episode"),
             "nonfinite": NONFINITE_POLICIES,
+            "goal_statistics": GOAL_STATISTICS,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

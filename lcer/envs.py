@@ -86,7 +86,8 @@ def make_env(
     return env
 
 
-def is_goal_conditioned(env: gym.Env) -> bool:
-    """A Dict observation with observation / achieved_goal / desired_goal (gymnasium-robotics)."""
+def is_goal_conditioned(env: Any) -> bool:
+    """A Dict observation with observation / achieved_goal / desired_goal (gymnasium-robotics);
+    ``env`` is a gymnasium env or an SB3 ``VecEnv``."""
     space = env.observation_space
     return isinstance(space, spaces.Dict) and {"achieved_goal", "desired_goal"} <= set(space)

@@ -364,14 +364,18 @@ def _load_newest_intact_checkpoint(
 
 
 def _normalized(env: Any, config: RunConfig, stats: Path | None) -> Any:
-    """``VecNormalize`` of observations (and goals) only; rewards stay the task's."""
+    """``VecNormalize`` of observations (and goals) only; rewards stay the task's. Goals share
+    one mean/std unless ``goal_statistics = "per-key"`` (:mod:`lcer.normalization`)."""
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecNormalize
 
+    from lcer.normalization import normalizer_class
+
     venv = env if isinstance(env, VecEnv) else DummyVecEnv([lambda: Monitor(env)])
-    if stats is not None:
+    if stats is not None:  # the pickled class: a run resumes with the statistics it began
         return VecNormalize.load(str(stats), venv)
-    return VecNormalize(venv, norm_obs=True, norm_reward=False, gamma=config.gamma)
+    cls = normalizer_class(config.goal_statistics, is_goal_conditioned(venv))
+    return cls(venv, norm_obs=True, norm_reward=False, gamma=config.gamma)
 
 
 class RunCallback(BaseCallback):

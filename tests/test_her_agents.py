@@ -1,6 +1,8 @@
 """Goal-conditioned agents end to end: every HER agent (and flattened SAC) on FetchReach-v4
 with SBX and SB3, and every listed gymnasium-robotics task builds and steps."""
 
+import pickle
+
 import pytest
 
 from lcer.cli import main
@@ -154,6 +156,9 @@ def test_normalized_observations_are_checkpointed_and_resumed(tmp_path, capsys):
     assert run.config().normalize_observations is True
     assert (run.path / "vecnormalize.pkl").is_file()
     assert all((c / "vecnormalize.pkl").is_file() for c in run.checkpoints())
+    with (run.path / "vecnormalize.pkl").open("rb") as handle:
+        stats = pickle.load(handle).obs_rms  # the goals share one estimate (the presets)
+    assert stats["desired_goal"] is stats["achieved_goal"]
     # pretend the process died after the checkpoint at step 150
     for path in (run.final_model_path, run.state_path):
         path.unlink()

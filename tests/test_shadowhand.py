@@ -260,6 +260,7 @@ def test_lcer_train_runs_her_lcer_rm_with_the_thesis_presets(tmp_path):
     config = run.config()
     assert (config.target_entropy, config.ent_coef_init) == ("fixed", 0.01)
     assert config.normalize_observations is True and config.n_clusters == 8
+    assert config.goal_statistics == "shared"
     row = run.read_progress()[-1]
     assert (row["timesteps"], row["env_steps"]) == (100, 200)
     # trained after the episode ending at env step 150; the row at 200 precedes that
