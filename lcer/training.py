@@ -7,12 +7,8 @@ evaluation, the checkpoints and the progress bar at exact step counts.
 
 from __future__ import annotations
 
-import signal
 import sys
-import threading
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -28,6 +24,7 @@ from lcer.evaluation import episode_seeds, evaluate
 from lcer.learners import LEARNERS
 from lcer.registry import load
 from lcer.rundir import VEC_NORMALIZE, RunDirectory
+from lcer.signals import sigterm_as_interrupt
 from lcer.termination import never_terminates, termination_fn_for
 
 
@@ -292,7 +289,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
             [load(extra)(start_after=max(config.learning_starts, 2)), callback]
         )
     try:
-        with _sigterm_as_interrupt():
+        with sigterm_as_interrupt():
             model.learn(
                 total_timesteps=config.total_env_steps - start_env_step,
                 callback=callbacks,
@@ -485,20 +482,3 @@ class RunCallback(BaseCallback):
         if self.bar is not None:
             self.bar.close()
             self.bar = None
-
-
-@contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops the run like Ctrl-C; the last checkpoint is where ``resume`` goes on."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise KeyboardInterrupt(f"signal {signum}")
-
-    previous = signal.signal(signal.SIGTERM, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)

@@ -1,6 +1,7 @@
 """Suites end to end (local pool and Ray), resumption after an interrupt, bad suite files,
 and the shipped thesis suites."""
 
+import fcntl
 import json
 import os
 import secrets
@@ -97,7 +98,17 @@ def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):
         check_same_suite(before, {**before, "scale": "thesis"}, tmp_path)
 
 
-def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):
+def lock_is_free(run_dir: Path) -> bool:
+    with (run_dir / ".lock").open("a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+
+@pytest.mark.parametrize("stop", ["Ctrl-C to the group", "SIGTERM to the suite alone"])
+def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, stop):
     suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
     command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
     process = subprocess.Popen(
@@ -107,8 +118,12 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path):
     while not list(out.glob("*/state.json")):  # the first run has finished
         assert time.monotonic() < deadline and process.poll() is None
         time.sleep(0.5)
-    os.killpg(process.pid, signal.SIGINT)  # Ctrl-C reaches the pool's workers too
+    if stop == "Ctrl-C to the group":
+        os.killpg(process.pid, signal.SIGINT)  # Ctrl-C reaches the pool's workers too
+    else:  # kill PID: the suite must stop the worker it started, not leave it orphaned
+        process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=120) == 130  # a loaded machine can take a while
+    assert all(lock_is_free(run) for run in out.iterdir() if (run / ".lock").is_file())
     finished = {p.parent.name for p in out.glob("*/state.json")}
     assert 1 <= len(finished) < 4
     first = {name: stamp for name, stamp in stamps(out).items() if name in finished}

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from lcer.experiments.jobs import COMPUTE_TIME_METHODS, ComputeTimeJob, Job, TrainJob
+from lcer.signals import sigterm_as_interrupt
 
 KINDS = ("training", "compute-time")
 TOP_KEYS = {"name", "table", "kind", "envs", "agents", "seeds", "settings", "scale"}
@@ -296,7 +297,7 @@ def run_suite(
     suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
     out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
     out.mkdir(parents=True, exist_ok=True)
-    with exclusive_use(out):
+    with exclusive_use(out), sigterm_as_interrupt():  # a killed suite stops its workers
         return _run_suite_in(
             suite,
             scale,
