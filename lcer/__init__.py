@@ -1,11 +1,12 @@
 """lcer: Local Cluster Experience Replay replay buffers for Stable-Baselines3 and SBX.
 
 Everything a user needs is importable from here: the buffers (LCER, NMER, their HER forms,
-PER, MBPO, shuffled HER, NaN-checked uniform), the agents that need their own training step
-(PER SAC in SBX and SB3) and MBPO's callback, and the entry points of ``lcer train``,
-``lcer suite`` and ``lcer report``. ``PERSAC``, ``TorchPERSAC``, ``run_suite`` and
-``write_report`` load on first use (SBX and JAX are heavy imports), so they are importable
-from here but not in ``__all__``; the API reference documents them in their modules.
+PER, MBPO, shuffled HER, NaN-checked uniform), the goal normalizer for HER, the agents that
+need their own training step (PER SAC in SBX and SB3) and MBPO's callback, and the entry
+points of ``lcer train``, ``lcer suite`` and ``lcer report``. ``PERSAC``, ``TorchPERSAC``,
+``run_suite`` and ``write_report`` load on first use (SBX and JAX are heavy imports), so
+they are importable from here but not in ``__all__``; the API reference documents them in
+their modules.
 
 .. include:: ../docs/use-in-your-code.md
 """
@@ -24,6 +25,7 @@ from lcer.buffers.per import PrioritizedReplayBuffer
 from lcer.buffers.shuffled import ShuffledHerReplayBuffer
 from lcer.buffers.strategy import MixupStrategy, StorageView
 from lcer.mbpo.callback import MBPOCallback
+from lcer.normalization import SharedGoalVecNormalize
 from lcer.termination import termination_fn_for
 from lcer.training import resume, train
 
@@ -57,6 +59,7 @@ __all__ = [
     "NMERReplayBuffer",
     "NonFiniteTransitionError",
     "PrioritizedReplayBuffer",
+    "SharedGoalVecNormalize",
     "ShuffledHerReplayBuffer",
     "StorageView",
     "resume",
