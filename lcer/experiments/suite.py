@@ -294,7 +294,7 @@ def run_suite(
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     suite.check(scale)
-    suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
+    jobs = suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
     out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_use(out), sigterm_as_interrupt():  # a killed suite stops its workers
@@ -308,7 +308,7 @@ def run_suite(
             cpus_per_run,
             gpus_per_run,
             log,
-            (agents, seeds),
+            jobs,
         )
 
 
@@ -347,7 +347,7 @@ def _run_suite_in(
     cpus_per_run: int,
     gpus_per_run: float,
     log: Any,
-    selection: tuple[list[str] | None, list[int] | None] = (None, None),
+    jobs: list[Job],
 ) -> list[Any]:
     from lcer.experiments.runner import run_jobs
 
@@ -356,9 +356,9 @@ def _run_suite_in(
     if recorded.is_file():
         check_same_suite(json.loads(recorded.read_text()), json.loads(described), out)
     recorded.write_text(described + "\n", encoding="utf-8")
-    jobs = suite.select(scale, *selection)
     say = log or (lambda line: None)
-    chosen = "" if selection == (None, None) else f" (of {len(suite.jobs(scale))})"
+    total = len(suite.jobs(scale))
+    chosen = "" if len(jobs) == total else f" (of {total})"
     say(f"suite {suite.name} ({scale}): {len(jobs)} runs{chosen} into {out}")
 
     def done(outcome: Any) -> None:
