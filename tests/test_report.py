@@ -151,3 +151,37 @@ def test_a_run_under_another_learner_is_reported_under_its_label(tmp_path):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
     (row,) = csv.DictReader((tmp_path / "rep" / "tables.csv").open())
     assert (row["agent"], float(row["mean"])) == ("crossq/lcer-rm", 42.0)
+
+
+def test_a_seed_that_has_just_begun_leaves_the_others_curve_whole(tmp_path, monkeypatch):
+    from lcer.reporting import figures
+    from lcer.reporting.collect import RunRecord
+    from lcer.reporting.figures import curve_label, furthest_runs
+
+    def record(seed, last):
+        rows = [{"timesteps": s, "eval_mean": 1.0} for s in range(1000, last + 1, 1000)]
+        return RunRecord("Hopper-v5", "sac-utd20", seed, "training", rows, tmp_path)
+
+    runs = [record(0, 30_000), record(1, 30_000), record(2, 1000)]
+    assert [r.seed for r in furthest_runs(runs)] == [0, 1]
+    assert curve_label("sac-utd20", 2, 3) == "sac-utd20 (2 of 3 seeds)"
+    assert curve_label("sac-utd20", 3, 3) == "sac-utd20"
+    finished = [record(0, 30_000), record(1, 30_000), record(2, 30_000)]
+    assert furthest_runs(finished) == finished
+    # a report of that half-finished suite draws the two seeds over all 30 steps
+    for run in runs:
+        path = tmp_path / f"Hopper-v5_sac-utd20_s{run.seed}"
+        path.mkdir()
+        meta = {"env": "Hopper-v5", "agent": "sac-utd20", "seed": run.seed}
+        (path / "config.json").write_text(json.dumps(meta))
+        for row in run.rows:
+            RunDirectory(path).append_progress(row)
+    drawn = {}
+
+    def keep_lines(fig, out, stem):
+        drawn.update({line.get_label(): len(line.get_xdata()) for line in fig.axes[0].lines})
+        return [out / f"{stem}.png"]
+
+    monkeypatch.setattr(figures, "_save", keep_lines)
+    main(["report", str(tmp_path), "--out", str(tmp_path / "rep")])
+    assert drawn["sac-utd20 (2 of 3 seeds)"] == 30  # the mean line over 30 evaluations

@@ -20,25 +20,44 @@ def _pyplot():
     return plt
 
 
+def furthest_runs(runs: list[RunRecord]) -> list[RunRecord]:
+    """The runs that reached the furthest evaluation step among ``runs``.
+
+    A curve averages seeds only over the steps they all reached; a seed that has just begun
+    (a suite still going) would cut the others' curve to its first steps, so it is left out
+    of the figure until it catches up (the tables count the seeds of each cell)."""
+    furthest = max(int(r.rows[-1]["timesteps"]) for r in runs)
+    return [r for r in runs if int(r.rows[-1]["timesteps"]) == furthest]
+
+
+def curve_label(agent: str, drawn: int, runs: int) -> str:
+    """The legend entry: the agent, and how many of its seeds the curve rests on when that is
+    not all of them."""
+    return agent if drawn == runs else f"{agent} ({drawn} of {runs} seeds)"
+
+
 def learning_curves(
     records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
 ) -> list[Path]:
     """One panel per env; per agent the mean over seeds of the EMA-smoothed curves, the band
-    between their 25th and 75th percentiles (steps every seed reached), and dots at the
-    unsmoothed mean."""
+    between their 25th and 75th percentiles (steps every drawn seed reached; seeds still far
+    behind are left out, see :func:`furthest_runs`), and dots at the unsmoothed mean."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
         mine = [r for r in records if r.env == env]
         for i, agent in enumerate(agents):  # one colour per agent in every panel
-            runs = [r for r in mine if r.agent == agent]
+            runs = [r for r in mine if r.agent == agent and r.rows]
             if not runs:
                 continue
+            drawn = furthest_runs(runs)
+            label = curve_label(agent, len(drawn), len(runs))
+            runs = drawn
             steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
             # every run has every step of the intersection, so no value is missing
             raw = [np.array([r.at(s) for s in steps], dtype=float) for r in runs]
             mean, q25, q75 = band([ema(curve, SMOOTHING) for curve in raw])
-            (line,) = ax.plot(steps, mean, label=agent, color=f"C{i % 10}")
+            (line,) = ax.plot(steps, mean, label=label, color=f"C{i % 10}")
             ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)
             # the unsmoothed mean: with few evaluations the EMA lags far behind it
             ax.plot(steps, np.mean(raw, axis=0), "o", ms=3, color=line.get_color(), alpha=0.6)

@@ -100,9 +100,10 @@ def _report_text(
             f"{1 - SMOOTHING:g} x_t, as TensorBoard smooths, without its debiasing); it is "
             "the number to compare with the thesis' μ. A seeds column appears where some "
             "cell rests on fewer seeds than the others (runs still going). The figure draws "
-            "the same smoothed "
-            "mean and the band between q25 and q75 over seeds; the dots are the unsmoothed "
-            "means.",
+            "the same smoothed mean and the band between q25 and q75 over seeds; the dots are "
+            "the unsmoothed means. It draws an agent's seeds that reached its furthest step "
+            "(a seed still going joins when it gets there; the legend then says how many "
+            "seeds a curve rests on).",
             "",
             _protocol_line(records),
         ]
