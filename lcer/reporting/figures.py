@@ -40,8 +40,8 @@ def learning_curves(
     records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
 ) -> list[Path]:
     """One panel per env; per agent the mean over seeds of the EMA-smoothed curves, the band
-    between their 25th and 75th percentiles (steps every drawn seed reached; seeds still far
-    behind are left out, see :func:`furthest_runs`), and dots at the unsmoothed mean."""
+    between their 25th and 75th percentiles (steps every drawn seed reached; a seed behind
+    the furthest is left out, see :func:`furthest_runs`), and dots at the unsmoothed mean."""
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(envs), figsize=(5.5 * len(envs), 4), squeeze=False)
     for ax, env in zip(axes[0], envs, strict=True):
@@ -52,10 +52,10 @@ def learning_curves(
                 continue
             drawn = furthest_runs(runs)
             label = curve_label(agent, len(drawn), len(runs))
-            runs = drawn
-            steps = sorted(set.intersection(*({int(x["timesteps"]) for x in r.rows} for r in runs)))
+            reached = ({int(x["timesteps"]) for x in r.rows} for r in drawn)
+            steps = sorted(set.intersection(*reached))
             # every run has every step of the intersection, so no value is missing
-            raw = [np.array([r.at(s) for s in steps], dtype=float) for r in runs]
+            raw = [np.array([r.at(s) for s in steps], dtype=float) for r in drawn]
             mean, q25, q75 = band([ema(curve, SMOOTHING) for curve in raw])
             (line,) = ax.plot(steps, mean, label=label, color=f"C{i % 10}")
             ax.fill_between(steps, q25, q75, color=line.get_color(), alpha=0.2)
