@@ -7,6 +7,9 @@ import numpy as np
 import pytest
 
 from lcer.cli import main
+from lcer.reporting import figures
+from lcer.reporting.collect import RunRecord
+from lcer.reporting.figures import curve_label, furthest_runs
 from lcer.reporting.stats import band, ema, mean_iqr
 from lcer.rundir import RunDirectory
 
@@ -154,10 +157,6 @@ def test_a_run_under_another_learner_is_reported_under_its_label(tmp_path):
 
 
 def test_a_seed_that_has_just_begun_leaves_the_others_curve_whole(tmp_path, monkeypatch):
-    from lcer.reporting import figures
-    from lcer.reporting.collect import RunRecord
-    from lcer.reporting.figures import curve_label, furthest_runs
-
     def record(seed, last):
         rows = [{"timesteps": s, "eval_mean": 1.0} for s in range(1000, last + 1, 1000)]
         return RunRecord("Hopper-v5", "sac-utd20", seed, "training", rows, tmp_path)

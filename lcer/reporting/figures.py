@@ -47,7 +47,7 @@ def learning_curves(
     for ax, env in zip(axes[0], envs, strict=True):
         mine = [r for r in records if r.env == env]
         for i, agent in enumerate(agents):  # one colour per agent in every panel
-            runs = [r for r in mine if r.agent == agent and r.rows]
+            runs = [r for r in mine if r.agent == agent]  # a training record has rows
             if not runs:
                 continue
             drawn = furthest_runs(runs)
