@@ -58,22 +58,32 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         description="Every (env, agent, seed) becomes an lcer train run directory under --out. "
         "Rerunning the command skips finished runs and resumes interrupted ones.",
     )
-    run.add_argument("suite", metavar="NAME|FILE", help="built-in suite name or a suite .toml")
-    run.add_argument("--scale", default="quick", help="quick (default) or thesis")
-    run.add_argument("--out", help="results folder (default: results/NAME-SCALE)")
+    status = actions.add_parser(
+        "status",
+        help="where each run of a suite stands, and the time still to come",
+        description="Reads the run directories only (safe beside a running suite): each "
+        "run finished, running, stopped (with the checkpoint a resume starts from), failed or "
+        "pending, and the hours of one core the rest needs at the rates measured so far.",
+    )
+    for command in (run, status):
+        command.add_argument(
+            "suite", metavar="NAME|FILE", help="built-in suite name or a suite .toml"
+        )
+        command.add_argument("--scale", default="quick", help="quick (default), first or thesis")
+        command.add_argument("--out", help="results folder (default: results/NAME-SCALE)")
+        command.add_argument(
+            "--agents",
+            type=_name_list,
+            help="only these of the suite's agents, comma-separated (e.g. sac-utd20,lcer-rm)",
+        )
+        command.add_argument(
+            "--seeds", type=_seed_list, help="only these of the suite's seeds, e.g. 1,2"
+        )
     run.add_argument("--workers", type=int, help="local processes (default: one per core)")
     run.add_argument("--backend", choices=("local", "ray"), default="local")
     run.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or auto)")
     run.add_argument("--cpus-per-run", type=int, default=1, help="Ray: CPUs each run declares")
     run.add_argument("--gpus-per-run", type=float, default=0, help="Ray: GPUs each run declares")
-    run.add_argument(
-        "--agents",
-        type=_name_list,
-        help="run only these of the suite's agents, comma-separated (e.g. sac-utd20,lcer-rm)",
-    )
-    run.add_argument(
-        "--seeds", type=_seed_list, help="run only these of the suite's seeds, e.g. 1,2"
-    )
 
 
 def _name_list(text: str) -> list[str]:
@@ -197,6 +207,15 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     start = time.perf_counter()
     if args.suite_command == "list":
         print("\n".join(builtin_suites()))
+        return 0
+    if args.suite_command == "status":
+        from lcer.experiments.status import format_status
+        from lcer.experiments.suite import suite_status
+
+        statuses = suite_status(
+            args.suite, scale=args.scale, out=args.out, agents=args.agents, seeds=args.seeds
+        )
+        print(format_status(statuses))
         return 0
     try:
         outcomes = run_suite(

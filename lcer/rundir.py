@@ -104,6 +104,22 @@ class RunDirectory:
             ) from None
         self._lock_handle = handle
 
+    def in_use(self) -> bool:
+        """Whether a process holds the run's lock now (a run being trained), without taking
+        it: a shared probe fails only against the holder's exclusive lock."""
+        lock = self.path / ".lock"
+        if self._lock_handle is not None:
+            return True
+        if not lock.is_file():
+            return False
+        with lock.open("r") as handle:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+            except BlockingIOError:
+                return True
+            fcntl.flock(handle, fcntl.LOCK_UN)
+        return False
+
     def release(self) -> None:
         if self._lock_handle is not None:
             self._lock_handle.close()

@@ -18,8 +18,15 @@ from conftest import default_sigint
 
 from lcer.cli import main as cli_main
 from lcer.experiments.jobs import ComputeTimeJob
-from lcer.experiments.suite import builtin_suites, check_same_suite, load_suite, run_suite
+from lcer.experiments.suite import (
+    builtin_suites,
+    check_same_suite,
+    load_suite,
+    run_suite,
+    suite_status,
+)
 from lcer.reporting.thesis import thesis_cells, thesis_checkpoints
+from lcer.rundir import RunDirectory
 
 TINY = """
 name = "tiny"
@@ -346,3 +353,51 @@ def test_a_failed_run_is_reported_and_the_suite_exits_non_zero(tmp_path, capsys)
     assert "FAILED InvertedPendulum-v5_sac_s0" in captured.err and "in use" in captured.err
     assert "3 of 4 runs finished" in captured.out
     assert len(list(out.glob("*/state.json"))) == 3
+
+
+def _fake_run(out: Path, name: str, walls: dict[int, float], checkpoint: int = 0) -> RunDirectory:
+    """A run directory as training leaves it: progress rows (step: wall time), a checkpoint."""
+    run = RunDirectory(out / name)
+    run.path.mkdir(parents=True)
+    for step, wall in walls.items():
+        run.append_progress({"timesteps": step, "wall_time_s": wall, "eval_mean": 1.0})
+    if checkpoint:
+        (run.checkpoints_dir / f"step_{checkpoint:010d}").mkdir(parents=True)
+    return run
+
+
+def test_suite_status_names_each_runs_state_and_the_time_still_to_come(tmp_path, capsys):
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    done = _fake_run(out, f"{env}_sac_s0", {100: 10.0, 200: 20.0, 300: 30.0}, checkpoint=300)
+    done.mark_finished({"timesteps": 300})
+    going = _fake_run(out, f"{env}_sac_s1", {100: 10.0, 200: 20.0}, checkpoint=100)
+    failed = _fake_run(out, f"{env}_lcer-rm_s0", {100: 20.0, 200: 40.0}, checkpoint=100)
+    (failed.path / "error.txt").write_text("RuntimeError: boom\n  a traceback line\n")
+    holder = RunDirectory(going.path)
+    holder.acquire()  # as a training process holds it
+    try:
+        statuses = {s.name: s for s in suite_status(suite, out=out)}
+        running = statuses[f"{env}_sac_s1"]
+        assert (running.state, running.last_step, running.resume_step) == ("running", 200, 100)
+        assert running.remaining_s == pytest.approx(0.1 * 100)  # goes on from its last step
+        assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
+    finally:
+        holder.release()
+    printed = capsys.readouterr().out
+    assert "4 runs: 1 finished, 1 running, 1 failed, 1 pending; to come: 0.0 h" in printed
+    assert "error: RuntimeError: boom" in printed
+    statuses = {s.name: s for s in suite_status(suite, out=out)}
+    assert statuses[f"{env}_sac_s0"].state == "finished"
+    assert statuses[f"{env}_sac_s0"].remaining_s == 0.0
+    stopped = statuses[f"{env}_sac_s1"]  # its process has gone: a resume starts at 100
+    assert (stopped.state, stopped.remaining_s) == ("stopped", pytest.approx(0.1 * 200))
+    broken = statuses[f"{env}_lcer-rm_s0"]
+    assert (broken.state, broken.error) == ("failed", "RuntimeError: boom")
+    assert broken.remaining_s == pytest.approx(0.2 * 200)
+    pending = statuses[f"{env}_lcer-rm_s1"]  # the rate of the folder's other lcer-rm run
+    assert (pending.state, pending.remaining_s) == ("pending", pytest.approx(0.2 * 300))
+    only = suite_status(suite, out=out, agents=["sac"], seeds=[1])
+    assert [s.name for s in only] == [f"{env}_sac_s1"]
+    with pytest.raises(ValueError, match="does not exist"):
+        suite_status(suite, out=tmp_path / "nowhere")

@@ -295,7 +295,7 @@ def run_suite(
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     suite.check(scale)
     jobs = suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
-    out = Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
+    out = results_folder(suite, scale, out)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_use(out), sigterm_as_interrupt():  # a killed suite stops its workers
         return _run_suite_in(
@@ -310,6 +310,34 @@ def run_suite(
             log,
             jobs,
         )
+
+
+def results_folder(suite: Suite, scale: str, out: str | Path | None) -> Path:
+    """``out``, or the suite's default ``results/NAME-SCALE``."""
+    return Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
+
+
+def suite_status(
+    suite: str | Path | Suite,
+    *,
+    scale: str = "quick",
+    out: str | Path | None = None,
+    agents: list[str] | None = None,
+    seeds: list[int] | None = None,
+) -> list[Any]:
+    """Where each run of ``suite`` at ``scale`` stands in ``out`` (see
+    :mod:`lcer.experiments.status`); reads only, so it is safe beside a running suite."""
+    from lcer.experiments.status import suite_status as statuses_of
+
+    suite = suite if isinstance(suite, Suite) else load_suite(suite)
+    jobs = suite.select(scale, agents, seeds)
+    out = results_folder(suite, scale, out)
+    if not out.is_dir():
+        raise ValueError(f"results folder {str(out)!r} does not exist (no run has started)")
+    recorded = out / SUITE_FILE
+    if recorded.is_file():
+        check_same_suite(json.loads(recorded.read_text()), json.loads(suite.to_json(scale)), out)
+    return statuses_of(jobs, out)
 
 
 @contextmanager

@@ -1,0 +1,137 @@
+"""Where a suite's runs stand, and about how long the rest will take on one core.
+
+Long suites run across working periods; before restarting one, or when writing down how far
+it got, one wants each run's state without opening a model: finished, running now, stopped
+(and the checkpoint a resume starts from: the steps after it are trained again), failed (the
+first line of its ``error.txt``), or not begun. Read-only and cheap: it reads progress rows,
+checkpoint names and run locks, never a model or a buffer, so it is safe beside a running suite.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from lcer.experiments.jobs import ComputeTimeJob, Job, TrainJob
+from lcer.experiments.runner import ERROR_FILE
+from lcer.rundir import RunDirectory
+
+STATES = ("finished", "running", "stopped", "failed", "pending")
+_CHECKPOINT = re.compile(r"step_(\d+)")
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """One run of a suite as its directory shows it now."""
+
+    name: str
+    env: str
+    agent: str
+    steps: int  # the run's budget
+    state: str  # one of STATES
+    last_step: int = 0  # the last evaluated step
+    resume_step: int = 0  # where a resume starts: the newest checkpoint (0: from the start)
+    wall_time_s: float = 0.0  # training wall time of the rows so far
+    error: str = ""  # why the last attempt failed
+    remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
+
+
+def job_budget(job: Job) -> int:
+    if isinstance(job, TrainJob):
+        return int(job.overrides["steps"])
+    if isinstance(job, ComputeTimeJob):
+        return job.steps
+    raise TypeError(f"unknown job type {type(job).__name__}")
+
+
+def run_status(job: Job, out: str | Path) -> RunStatus:
+    """The state of ``job``'s directory under ``out``, without a time estimate."""
+    run = RunDirectory(Path(out) / job.name)
+    status = RunStatus(job.name, job.env, job.agent, job_budget(job), state="pending")
+    if not run.path.is_dir():
+        return status
+    rows = run.read_progress()
+    last = rows[-1] if rows else {}
+    status = replace(
+        status,
+        last_step=int(last.get("timesteps", 0)),
+        wall_time_s=float(last.get("wall_time_s", 0.0) or 0.0),
+    )
+    if run.finished_state() is not None:
+        return replace(status, state="finished")
+    names = [_CHECKPOINT.fullmatch(path.name) for path in run.checkpoints()]
+    resume_step = max((int(match.group(1)) for match in names if match), default=0)
+    if isinstance(job, ComputeTimeJob):
+        resume_step = 0  # an unfinished compute-time run starts again (it is minutes)
+    error_file = run.path / ERROR_FILE
+    if run.in_use():
+        state, error = "running", ""
+    elif error_file.is_file():
+        lines = error_file.read_text(encoding="utf-8").strip().splitlines()
+        state, error = "failed", (lines[0] if lines else "")
+    else:
+        state, error = "stopped", ""
+    return replace(status, state=state, resume_step=resume_step, error=error)
+
+
+def suite_status(jobs: list[Job], out: str | Path) -> list[RunStatus]:
+    """Each job's state, in the suite's order, with the time it still needs on one core.
+
+    The rate is the run's own (its wall time over its steps so far), or for a run not begun the
+    pooled rate of the folder's runs of the same env and agent; a run still without one has
+    ``remaining_s = None``. A running run goes on from its last step, a stopped or failed one
+    from its newest checkpoint. Rates measured beside other work are slower than a quiet core's,
+    so the estimate errs long."""
+    statuses = [run_status(job, out) for job in jobs]
+    pooled: dict[tuple[str, str], list[float]] = {}
+    for status in statuses:
+        if status.last_step > 0 and status.wall_time_s > 0:
+            seconds_steps = pooled.setdefault((status.env, status.agent), [0.0, 0.0])
+            seconds_steps[0] += status.wall_time_s
+            seconds_steps[1] += status.last_step
+    estimated = []
+    for status in statuses:
+        if status.state == "finished":
+            estimated.append(replace(status, remaining_s=0.0))
+            continue
+        own = status.wall_time_s / status.last_step if status.last_step > 0 else None
+        seconds, steps = pooled.get((status.env, status.agent), (0.0, 0.0))
+        rate = own if own and own > 0 else (seconds / steps if steps > 0 else None)
+        start = status.last_step if status.state == "running" else status.resume_step
+        remaining = None if rate is None else rate * max(status.steps - start, 0)
+        estimated.append(replace(status, remaining_s=remaining))
+    return estimated
+
+
+def format_status(statuses: list[RunStatus]) -> str:
+    """One line per run and a summary line: counts per state and the time still to come."""
+    width = max((len(status.name) for status in statuses), default=0)
+    lines = []
+    for status in statuses:
+        where = f"{status.last_step}/{status.steps}"
+        notes = []
+        if status.state in ("stopped", "failed", "running") and status.resume_step:
+            notes.append(f"checkpoint {status.resume_step}")
+        if status.wall_time_s:
+            hours = f"{status.wall_time_s / 3600:.2f} h"
+            notes.append(hours if status.state == "finished" else f"{hours} so far")
+        if status.state != "finished":
+            notes.append(
+                "to go: unknown (no rate yet)"
+                if status.remaining_s is None
+                else f"to go: {status.remaining_s / 3600:.2f} h"
+            )
+        if status.error:
+            notes.append(f"error: {status.error}")
+        lines.append(f"  {status.state:8s} {status.name:{width}s} {where:>13s}  {'; '.join(notes)}")
+    counts = {state: sum(s.state == state for s in statuses) for state in STATES}
+    summary = ", ".join(f"{n} {state}" for state, n in counts.items() if n)
+    open_runs = [s for s in statuses if s.state != "finished"]
+    known = sum(s.remaining_s or 0.0 for s in open_runs)
+    unknown = sum(s.remaining_s is None for s in open_runs)
+    to_come = f"to come: {known / 3600:.1f} h of one core"
+    if unknown:
+        to_come += f", plus {unknown} run(s) without a measured rate"
+    lines.append(f"{len(statuses)} runs: {summary or 'none'}; {to_come}")
+    return "\n".join(lines)
