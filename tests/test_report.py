@@ -184,3 +184,39 @@ def test_a_seed_that_has_just_begun_leaves_the_others_curve_whole(tmp_path, monk
     monkeypatch.setattr(figures, "_save", keep_lines)
     main(["report", str(tmp_path), "--out", str(tmp_path / "rep")])
     assert drawn["sac-utd20 (2 of 3 seeds)"] == 30  # the mean line over 30 evaluations
+
+
+def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
+    # (agent label, algo, agent, seed): eval means at 1k and 2k, wall time at 2k, UTD
+    runs = [
+        ("crossq/sac", "crossq", "sac", 0, [100, 300], 3600.0, 1),
+        ("crossq/sac", "crossq", "sac", 1, [200, 600], 7200.0, 1),
+        ("crossq/lcer-rm", "crossq", "lcer-rm", 0, [200, 600], 3600.0, 1),
+        ("crossq/lcer-rm", "crossq", "lcer-rm", 1, [400, 1000], 3600.0, 1),
+        ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, 20),
+        ("lcer-rm", "sac", "lcer-rm", 0, [300, 500], 9000.0, 20),
+    ]
+    for label, algo, agent, seed, values, wall, utd in runs:
+        path = tmp_path / f"Hopper-v5_{label.replace('/', '+')}_s{seed}"
+        path.mkdir()
+        meta = {"env": "Hopper-v5", "agent": agent, "algo": algo, "seed": seed}
+        (path / "config.json").write_text(json.dumps(meta))
+        for step, value in zip((1000, 2000), values, strict=True):
+            row = {"timesteps": step, "eval_mean": value, "gradient_steps": utd * step}
+            RunDirectory(path).append_progress({**row, "wall_time_s": wall * step / 2000})
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "**Hopper-v5, learners paired at 2k**" in text
+    # μ EMA = mean over seeds of 0.75 x_1k + 0.25 x_2k; crossq: 225 and 425, time 1.5 h and 1 h
+    assert (
+        "| crossq | 1 | crossq/sac | 225 (2) | crossq/lcer-rm | 425 (2) | 1.89 "
+        "| 1.50 | 1.00 | 0.67 |" in text
+    )
+    assert (
+        "| sac | 20 | sac-utd20 | 125 (1) | lcer-rm | 350 (1) | 2.80 | 2.00 | 2.50 | 1.25 |" in text
+    )
+    assert "**Hopper-v5** (return)" in text  # no thesis table named: none claimed
+    single = tmp_path / "single"
+    write_runs(single)
+    assert main(["report", str(single), "--out", str(single / "rep")]) == 0
+    assert "learners paired" not in (single / "rep" / "report.md").read_text()

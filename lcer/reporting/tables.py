@@ -61,7 +61,8 @@ class Table:
             head += [f"{_k(step)} seeds"] if partial[step] else []
             head += [f"{_k(step)} thesis μ"] if with_thesis[step] else []
         lines = [
-            f"**{self.env}** ({unit[self.metric]}; thesis Table {self.thesis_table or '-'})",
+            f"**{self.env}** ({unit[self.metric]}"
+            + (f"; thesis Table {self.thesis_table})" if self.thesis_table else ")"),
             "",
             "| " + " | ".join(head) + " |",
             "|" + "---|" * len(head),

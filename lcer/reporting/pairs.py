@@ -1,0 +1,112 @@
+"""Each learner's uniform buffer against its replay methods, side by side (issue 18's question).
+
+Where a folder holds runs of several learners (``crossq/sac`` beside ``crossq/lcer-rm``, ...),
+the per-agent table leaves the reader to pair the rows. This table pairs them: per env and
+learner, the uniform-buffer run against each other replay method of the same learner, at one
+step, with the return ratio and the wall-time ratio, so that "does LCER help this learner, by
+how much, at what cost" is one row.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from lcer.learners import split_run_label
+from lcer.presets import parse_agent
+from lcer.reporting.collect import RunRecord
+
+UNIFORM = "sac"  # the replay method of SB3's uniform buffer (lcer.registry)
+
+
+def _learner_and_method(agent: str) -> tuple[str, str]:
+    algo, name = split_run_label(agent)
+    return algo or "sac", parse_agent(name).method.name
+
+
+def has_learner_axis(records: list[RunRecord]) -> bool:
+    """Whether the runs span several learners (only then is a pair table worth printing)."""
+    learners = {_learner_and_method(r.agent)[0] for r in records if r.kind == "training"}
+    return len(learners) > 1
+
+
+def _cell(runs: list[RunRecord], step: int) -> tuple[float, int, float]:
+    """μ EMA over the seeds that reached ``step``, their number, their mean wall time (s)."""
+    reached = [r for r in runs if r.at(step) is not None]
+    if not reached:
+        return math.nan, 0, math.nan
+    smoothed = float(np.mean([r.smoothed_at(step) for r in reached]))
+    walls = [_wall_at(r, step) for r in reached]
+    return smoothed, len(reached), float(np.mean(walls))
+
+
+def _wall_at(run: RunRecord, step: int) -> float:
+    for row in run.rows:
+        if int(row["timesteps"]) == step:
+            return float(row.get("wall_time_s", math.nan))
+    return math.nan
+
+
+def _gradient_steps_per_step(runs: list[RunRecord]) -> str:
+    """The schedule the runs trained at, from their rows (both sides of a pair must match)."""
+    rates = set()
+    for run in runs:
+        last = run.rows[-1]
+        grads, steps = last.get("gradient_steps", math.nan), last["timesteps"]
+        if grads == grads and steps:
+            rates.add(round(grads / steps))
+    return "/".join(str(rate) for rate in sorted(rates)) or "-"
+
+
+def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str]) -> list[str]:
+    """Markdown lines: one row per (learner, replay method other than uniform) on ``env``."""
+    mine = [r for r in records if r.env == env and r.kind == "training"]
+    by_learner: dict[str, dict[str, list[str]]] = {}
+    for agent in agents:
+        if not any(r.agent == agent for r in mine):
+            continue
+        algo, method = _learner_and_method(agent)
+        by_learner.setdefault(algo, {}).setdefault(method, []).append(agent)
+    lines = []
+    for algo, methods in by_learner.items():
+        for uniform_agent in methods.get(UNIFORM, []):
+            uniform = [r for r in mine if r.agent == uniform_agent]
+            base, base_seeds, base_wall = _cell(uniform, step)
+            for method, others in methods.items():
+                if method == UNIFORM:
+                    continue
+                for other_agent in others:
+                    other = [r for r in mine if r.agent == other_agent]
+                    value, seeds, wall = _cell(other, step)
+                    lines.append(
+                        f"| {algo} | {_gradient_steps_per_step(uniform + other)} "
+                        f"| {uniform_agent} | {_num(base)} ({base_seeds}) "
+                        f"| {other_agent} | {_num(value)} ({seeds}) | {_ratio(value, base)} "
+                        f"| {_hours(base_wall)} | {_hours(wall)} | {_ratio(wall, base_wall)} |"
+                    )
+    if not lines:
+        return []
+    head = [
+        f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that reached "
+        "the step, their number in brackets; wall time: mean per run up to that step)",
+        "",
+        "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
+        "| μ EMA (seeds) | replay / uniform | uniform: h | replay: h | time ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    return [*head, *lines, ""]
+
+
+def _num(value: float) -> str:
+    return "-" if value != value else f"{value:.0f}"
+
+
+def _hours(seconds: float) -> str:
+    return "-" if seconds != seconds else f"{seconds / 3600:.2f}"
+
+
+def _ratio(value: float, base: float) -> str:
+    if value != value or base != base or base <= 0:  # a ratio to a non-positive return says nothing
+        return "-"
+    return f"{value / base:.2f}"
