@@ -10,6 +10,7 @@ checkpoint names and run locks, never a model or a buffer, so it is safe beside 
 from __future__ import annotations
 
 import re
+import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -51,7 +52,7 @@ def run_status(job: Job, out: str | Path) -> RunStatus:
     status = RunStatus(job.name, job.env, job.agent, job_budget(job), state="pending")
     if not run.path.is_dir():
         return status
-    rows = run.read_progress()
+    rows = _progress_rows(run)
     last = rows[-1] if rows else {}
     status = replace(
         status,
@@ -73,6 +74,19 @@ def run_status(job: Job, out: str | Path) -> RunStatus:
     else:
         state, error = "stopped", ""
     return replace(status, state=state, resume_step=resume_step, error=error)
+
+
+def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
+    """The run's rows; a row that its trainer is appending at this instant reads as half a
+    line, so a failed read is tried again a moment later."""
+    for attempt in range(tries):
+        try:
+            return run.read_progress()
+        except (TypeError, ValueError):
+            if attempt == tries - 1:
+                raise
+            time.sleep(0.2)
+    return []
 
 
 def suite_status(jobs: list[Job], out: str | Path) -> list[RunStatus]:
