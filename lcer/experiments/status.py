@@ -54,10 +54,9 @@ def run_status(job: Job, out: str | Path) -> RunStatus:
         return status
     rows = _progress_rows(run)
     last = rows[-1] if rows else {}
+    wall = float(last.get("wall_time_s", 0.0))  # empty in rows of older lcer versions
     status = replace(
-        status,
-        last_step=int(last.get("timesteps", 0)),
-        wall_time_s=float(last.get("wall_time_s", 0.0) or 0.0),
+        status, last_step=int(last.get("timesteps", 0)), wall_time_s=wall if wall == wall else 0.0
     )
     if run.finished_state() is not None:
         return replace(status, state="finished")
