@@ -217,6 +217,11 @@ class RunDirectory:
         return sorted(p for p in self.checkpoints_dir.glob("step_*") if p.is_dir())
 
     @staticmethod
+    def checkpoint_step(checkpoint: Path) -> int:
+        """The step a checkpoint folder holds, from its name (``step_0000010000``)."""
+        return int(checkpoint.name.removeprefix("step_"))
+
+    @staticmethod
     def checkpoint_problem(checkpoint: Path) -> str | None:
         """Why ``checkpoint`` cannot be trusted, in a few words; ``None`` if it is intact.
 

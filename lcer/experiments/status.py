@@ -9,7 +9,6 @@ checkpoint names and run locks, never a model or a buffer, so it is safe beside 
 
 from __future__ import annotations
 
-import re
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,7 +18,6 @@ from lcer.experiments.runner import ERROR_FILE
 from lcer.rundir import RunDirectory
 
 STATES = ("finished", "running", "stopped", "failed", "pending")
-_CHECKPOINT = re.compile(r"step_(\d+)")
 
 
 @dataclass(frozen=True)
@@ -60,8 +58,7 @@ def run_status(job: Job, out: str | Path) -> RunStatus:
     )
     if run.finished_state() is not None:
         return replace(status, state="finished")
-    names = [_CHECKPOINT.fullmatch(path.name) for path in run.checkpoints()]
-    resume_step = max((int(match.group(1)) for match in names if match), default=0)
+    resume_step = max(map(run.checkpoint_step, run.checkpoints()), default=0)
     if isinstance(job, ComputeTimeJob):
         resume_step = 0  # an unfinished compute-time run starts again (it is minutes)
     error_file = run.path / ERROR_FILE
@@ -88,7 +85,7 @@ def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
     return []
 
 
-def suite_status(jobs: list[Job], out: str | Path) -> list[RunStatus]:
+def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
     """Each job's state, in the suite's order, with the time it still needs on one core.
 
     The rate is the run's own (its wall time over its steps so far), or for a run not begun the

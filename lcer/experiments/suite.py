@@ -327,7 +327,7 @@ def suite_status(
 ) -> list[Any]:
     """Where each run of ``suite`` at ``scale`` stands in ``out`` (see
     :mod:`lcer.experiments.status`); reads only, so it is safe beside a running suite."""
-    from lcer.experiments.status import suite_status as statuses_of
+    from lcer.experiments.status import job_statuses
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     jobs = suite.select(scale, agents, seeds)
@@ -337,7 +337,7 @@ def suite_status(
     recorded = out / SUITE_FILE
     if recorded.is_file():
         check_same_suite(json.loads(recorded.read_text()), json.loads(suite.to_json(scale)), out)
-    return statuses_of(jobs, out)
+    return job_statuses(jobs, out)
 
 
 @contextmanager

@@ -40,11 +40,16 @@ class RunRecord:
 
     count_warmup: bool = False  # steps include the random warm-up (runs of lcer < 0.2)
 
-    def at(self, timesteps: int) -> float | None:
+    def row_at(self, timesteps: int) -> dict[str, float] | None:
+        """The progress row of step ``timesteps``, if the run evaluated there."""
         for row in self.rows:
             if int(row["timesteps"]) == timesteps:
-                return self.value(row)
+                return row
         return None
+
+    def at(self, timesteps: int) -> float | None:
+        row = self.row_at(timesteps)
+        return None if row is None else self.value(row)
 
     def smoothed_at(self, timesteps: int, weight: float = SMOOTHING) -> float | None:
         """The thesis' kind of number: the EMA of this run's curve (every evaluation row up

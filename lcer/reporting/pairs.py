@@ -42,10 +42,8 @@ def _cell(runs: list[RunRecord], step: int) -> tuple[float, int, float]:
 
 
 def _wall_at(run: RunRecord, step: int) -> float:
-    for row in run.rows:
-        if int(row["timesteps"]) == step:
-            return float(row.get("wall_time_s", math.nan))
-    return math.nan
+    row = run.row_at(step)
+    return math.nan if row is None else float(row.get("wall_time_s", math.nan))
 
 
 def _gradient_steps_per_step(runs: list[RunRecord]) -> str:
