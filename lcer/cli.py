@@ -65,6 +65,16 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         "run finished, running, stopped (with the checkpoint a resume starts from), failed or "
         "pending, and the hours of one core the rest needs at the rates measured so far.",
     )
+    restore = actions.add_parser(
+        "restore",
+        help="put a report's archived runs back into a results folder",
+        description="`lcer report` keeps each finished run's config, progress rows and state "
+        "in REPORT/runs/. This copies them into --out (a new machine's results folder), so "
+        "`lcer suite run` reuses those runs instead of training them again. Runs --out "
+        "already holds are left as they are.",
+    )
+    restore.add_argument("report", metavar="REPORT", help="a report folder (or its runs/)")
+    restore.add_argument("--out", required=True, help="the results folder to fill")
     for command in (run, status):
         command.add_argument(
             "suite", metavar="NAME|FILE", help="built-in suite name or a suite .toml"
@@ -207,6 +217,15 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     start = time.perf_counter()
     if args.suite_command == "list":
         print("\n".join(builtin_suites()))
+        return 0
+    if args.suite_command == "restore":
+        from lcer.reporting.archive import restore_runs
+
+        restored, kept = restore_runs(args.report, args.out)
+        print(
+            f"{len(restored)} finished runs restored into {args.out}"
+            + (f"; {len(kept)} it already held were left as they are" if kept else "")
+        )
         return 0
     if args.suite_command == "status":
         from lcer.experiments.status import format_status

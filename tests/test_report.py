@@ -2,6 +2,7 @@
 
 import csv
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -220,3 +221,62 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     write_runs(single)
     assert main(["report", str(single), "--out", str(single / "rep")]) == 0
     assert "learners paired" not in (single / "rep" / "report.md").read_text()
+
+
+def test_a_report_keeps_its_finished_runs_and_rebuilds_without_the_results_folder(tmp_path):
+    results, report = tmp_path / "results", tmp_path / "rep"
+    write_runs(results)
+    for (agent, seed), values in CURVES.items():
+        if (agent, seed) != ("sac", 2):  # sac s2 is still going: it is reported, not archived
+            run = RunDirectory(results / f"InvertedPendulum-v5_{agent}_s{seed}")
+            run.mark_finished({"timesteps": 1000 * len(values)})
+    assert main(["report", str(results), "--out", str(report)]) == 0
+    tables = (report / "tables.csv").read_text()
+    archived = sorted(p.name for p in (report / "runs").iterdir() if p.is_dir())
+    assert archived == sorted(
+        f"InvertedPendulum-v5_{a}_s{s}" for a, s in CURVES if (a, s) != ("sac", 2)
+    )
+    kept = report / "runs" / "InvertedPendulum-v5_lcer-rm_s1"
+    assert sorted(p.name for p in kept.iterdir()) == ["config.json", "progress.csv", "state.json"]
+    source = results / "InvertedPendulum-v5_lcer-rm_s1" / "progress.csv"
+    assert (kept / "progress.csv").read_text() == source.read_text()
+    assert json.loads((report / "runs" / "suite.json").read_text())["table"] == "5.3"
+
+    # the machine is replaced: a new results folder holds only the run still going
+    going = results / "InvertedPendulum-v5_sac_s2"
+    new_results = tmp_path / "new-results"
+    new_results.mkdir()
+    going.rename(new_results / going.name)
+    shutil.rmtree(results)
+    assert main(["report", str(new_results), "--out", str(report)]) == 0
+    assert (report / "tables.csv").read_text() == tables  # nothing lost, nothing doubled
+
+    # rebuilt from the archive alone: the five finished runs
+    assert main(["report", str(report / "runs"), "--out", str(tmp_path / "rebuilt")]) == 0
+    rows = list(csv.DictReader((tmp_path / "rebuilt" / "tables.csv").open()))
+    seeds = {r["agent"]: r["seeds"] for r in rows}
+    assert seeds == {"lcer-rm": "3", "sac": "2"}
+
+
+def test_suite_restore_fills_a_new_results_folder_once(tmp_path, capsys):
+    results, report, fresh = tmp_path / "results", tmp_path / "rep", tmp_path / "fresh"
+    write_runs(results)
+    for run in results.iterdir():
+        if run.is_dir():
+            RunDirectory(run).mark_finished({"timesteps": 5000})
+    assert main(["report", str(results), "--out", str(report)]) == 0
+    capsys.readouterr()
+    assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
+    assert "6 finished runs restored" in capsys.readouterr().out
+    for run in results.iterdir():
+        if run.is_dir():
+            restored = RunDirectory(fresh / run.name)
+            assert restored.read_progress() == RunDirectory(run).read_progress()
+            assert restored.finished_state() == {"timesteps": 5000, "finished": True}
+    assert (fresh / "suite.json").read_text() == (results / "suite.json").read_text()
+    assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
+    assert "0 finished runs restored" in capsys.readouterr().out
+    with pytest.raises(SystemExit) as exit_info:
+        main(["suite", "restore", str(tmp_path / "nothing"), "--out", str(fresh)])
+    assert exit_info.value.code == 2
+    assert "holds no archived runs" in capsys.readouterr().err

@@ -25,6 +25,8 @@ from lcer.experiments.suite import (
     run_suite,
     suite_status,
 )
+from lcer.reporting.archive import restore_runs
+from lcer.reporting.report import write_report
 from lcer.reporting.thesis import thesis_cells, thesis_checkpoints
 from lcer.rundir import RunDirectory
 
@@ -66,6 +68,15 @@ def test_tiny_suite_runs_locally_and_a_rerun_skips_every_run(tmp_path):
     again = run_suite(tiny_suite(tmp_path), out=out, workers=2)
     assert all(o.skipped for o in again)
     assert stamps(out) == before
+    # a new machine: the report's archive restores every finished run, and nothing retrains
+    write_report(out, tmp_path / "report")
+    restore_runs(tmp_path / "report", tmp_path / "fresh")
+    restored = run_suite(tiny_suite(tmp_path), out=tmp_path / "fresh", workers=2)
+    assert all(o.skipped for o in restored)
+    for outcome in restored:
+        progress = Path(outcome.job.name) / "progress.csv"
+        assert (tmp_path / "fresh" / progress).read_text() == (out / progress).read_text()
+        assert len(outcome.rows) == 3
     with pytest.raises(ValueError, match="holds another suite or scale \\(steps, checkpoints"):
         run_suite(tiny_suite(tmp_path, steps=400), out=out)
 

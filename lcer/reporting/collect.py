@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from lcer.learners import run_label
+from lcer.reporting.archive import RUN_MARKERS, run_folders
 from lcer.reporting.stats import SMOOTHING, ema
 from lcer.rundir import RunDirectory
 
@@ -60,16 +61,14 @@ class RunRecord:
         return float(ema(curve, weight)[-1])
 
 
-def collect_runs(folder: str | Path) -> list[RunRecord]:
-    """Every run directory below ``folder`` (checkpoints are not searched)."""
+def collect_runs(folder: str | Path, exclude: Path | None = None) -> list[RunRecord]:
+    """Every run directory below ``folder`` (checkpoints and ``exclude`` are not searched)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise ValueError(f"{str(folder)!r} is not a folder of run directories")
     records = []
-    for marker in sorted([*folder.rglob("config.json"), *folder.rglob("compute_time.json")]):
-        path = marker.parent
-        if "checkpoints" in path.parts[len(folder.parts) :]:
-            continue
+    for path in run_folders(folder, exclude=exclude):
+        marker = next(path / name for name in RUN_MARKERS if (path / name).is_file())
         meta = json.loads(marker.read_text(encoding="utf-8"))
         kind = "compute-time" if marker.name == "compute_time.json" else "training"
         run = RunDirectory(path)

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 from lcer.experiments.suite import SUITE_FILE
+from lcer.reporting.archive import ARCHIVE_FOLDER, archive_finished_runs
 from lcer.reporting.collect import RunRecord, collect_runs
 from lcer.reporting.figures import compute_time_figure, learning_curves
 from lcer.reporting.pairs import has_learner_axis, pair_table
@@ -28,11 +29,11 @@ VERSION_NOTE = (
 def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     """Write ``report.md``, ``tables.md``, ``tables.csv`` and figures; the report's path."""
     folder = Path(folder)
-    records = collect_runs(folder)
+    out = Path(out) if out is not None else folder / "report"
+    records = _records_with_archive(folder, out / ARCHIVE_FOLDER)
     if not records:
         raise ValueError(f"{str(folder)!r} holds no run directories with progress rows")
-    out = Path(out) if out is not None else folder / "report"
-    suite = _suite_info(folder)
+    suite = _suite_info(folder) or _suite_info(out / ARCHIVE_FOLDER)
     table_id = suite.get("table", "")
     envs = suite.get("envs") or sorted({r.env for r in records})
     agents = suite.get("agents") or sorted({r.agent for r in records})
@@ -53,6 +54,23 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
         _report_text(records, suite, tables, figure[0].name, compute, table_id), encoding="utf-8"
     )
     return report
+
+
+def _records_with_archive(folder: Path, archive: Path) -> list[RunRecord]:
+    """The runs of ``folder``, after archiving its finished ones into ``archive``, plus the
+    archived runs ``folder`` no longer holds (a results folder lost with its machine)."""
+    if not folder.is_dir():
+        raise ValueError(f"{str(folder)!r} is not a folder of run directories")
+    if folder.resolve().is_relative_to(archive.resolve()):
+        return collect_runs(folder)  # the report rebuilt from its own archive
+    archive_finished_runs(folder, archive)
+    records = collect_runs(folder, exclude=archive)
+    if archive.is_dir():
+        held = {(r.kind, r.env, r.agent, r.seed) for r in records}
+        records += [
+            r for r in collect_runs(archive) if (r.kind, r.env, r.agent, r.seed) not in held
+        ]
+    return records
 
 
 def _suite_info(folder: Path) -> dict:
