@@ -40,3 +40,19 @@ def test_links_and_cited_results_are_tracked():
             if cited not in files:
                 missing.append(f"{doc}: cites {cited}")
     assert not missing, "\n".join(missing)
+
+
+def test_a_reports_archived_runs_are_not_ignored_by_git():
+    """``lcer report`` archives finished runs in ``REPORT/runs/``; an ignore rule that caught
+    them would drop a report's evidence from every commit without a word."""
+    tracked()  # skips outside a git checkout
+    archived = [
+        "docs/results/any-suite/runs/Hopper-v5_sac_s0/progress.csv",
+        "docs/results/any-suite/runs/core1/Hopper-v5_sac_s0/config.json",
+        "docs/results/any-suite/runs/suite.json",
+    ]
+    result = subprocess.run(
+        ["git", "check-ignore", "--no-index", *archived], cwd=ROOT, capture_output=True, text=True
+    )
+    assert result.stdout == "", f"ignored by .gitignore: {result.stdout}"
+    assert subprocess.run(["git", "check-ignore", "-q", "results/x"], cwd=ROOT).returncode == 0
