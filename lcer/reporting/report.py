@@ -27,7 +27,8 @@ VERSION_NOTE = (
 
 
 def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
-    """Write ``report.md``, ``tables.md``, ``tables.csv`` and figures; the report's path."""
+    """Write ``report.md``, ``tables.md``, ``tables.csv``, figures and ``runs/`` (the
+    finished runs' small files, :mod:`lcer.reporting.archive`); the report's path."""
     folder = Path(folder)
     out = Path(out) if out is not None else folder / "report"
     records = _records_with_archive(folder, out / ARCHIVE_FOLDER)
