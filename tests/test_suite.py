@@ -132,7 +132,8 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, 
     process = subprocess.Popen(
         command, start_new_session=True, stdout=subprocess.DEVNULL, preexec_fn=default_sigint
     )
-    deadline = time.monotonic() + 240
+    # a liveness guard, not a speed test: beside two busy suites a 600-step run took 4 min
+    deadline = time.monotonic() + 900
     while not list(out.glob("*/state.json")):  # the first run has finished
         assert time.monotonic() < deadline and process.poll() is None
         time.sleep(0.5)
