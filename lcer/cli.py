@@ -82,6 +82,11 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         command.add_argument("--scale", default="quick", help="quick (default), first or thesis")
         command.add_argument("--out", help="results folder (default: results/NAME-SCALE)")
         command.add_argument(
+            "--envs",
+            type=_name_list,
+            help="only these of the suite's env ids, comma-separated (e.g. Walker2d-v5)",
+        )
+        command.add_argument(
             "--agents",
             type=_name_list,
             help="only these of the suite's agents, comma-separated (e.g. sac-utd20,lcer-rm)",
@@ -232,7 +237,12 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         from lcer.experiments.suite import suite_status
 
         statuses = suite_status(
-            args.suite, scale=args.scale, out=args.out, agents=args.agents, seeds=args.seeds
+            args.suite,
+            scale=args.scale,
+            out=args.out,
+            agents=args.agents,
+            seeds=args.seeds,
+            envs=args.envs,
         )
         print(format_status(statuses))
         return 0
@@ -249,6 +259,7 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             log=lambda line: print(line, flush=True),
             agents=args.agents,
             seeds=args.seeds,
+            envs=args.envs,
         )
     except KeyboardInterrupt:
         print("\nlcer suite: interrupted; rerun the same command to resume", file=sys.stderr)

@@ -107,6 +107,24 @@ def test_a_chosen_cell_runs_alone_and_the_full_suite_then_reuses_it(tmp_path, ca
         assert message in capsys.readouterr().err
 
 
+def test_an_env_filter_picks_that_envs_runs_and_names_an_unknown_env(tmp_path, capsys):
+    suite = load_suite("locomotion-ant-walker")
+    walker = suite.select("first", ["sac-utd20"], [0], ["Walker2d-v5"])
+    assert [job.name for job in walker] == ["Walker2d-v5_sac-utd20_s0"]
+    both = suite.select("first", ["sac-utd20"], [0])
+    assert sorted(job.env for job in both) == ["AntTruncated-v5", "Walker2d-v5"]
+    with pytest.raises(ValueError, match="has no env Walker2d-v4; it has AntTruncated-v5, Wal"):
+        suite.select("first", None, None, ["Walker2d-v4"])
+    out = tmp_path / "out"
+    out.mkdir()
+    only = suite_status(suite, scale="first", out=out, envs=["AntTruncated-v5"], seeds=[0])
+    assert [(s.env, s.state) for s in only] == [("AntTruncated-v5", "pending")] * 3
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main(["suite", "status", "locomotion-ant-walker", "--out", str(out), "--envs", ","])
+    assert exit_info.value.code == 2
+    assert "expected comma-separated names" in capsys.readouterr().err
+
+
 def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):
     suite = load_suite("locomotion-ip")
     before = json.loads(suite.to_json("quick"))

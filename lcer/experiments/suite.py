@@ -84,12 +84,23 @@ class Suite:
         jobs.sort(key=lambda job: (self.seeds.index(job.seed), _cost_rank(job.agent)))
         return jobs
 
-    def select(self, scale: str, agents: list[str] | None, seeds: list[int] | None) -> list[Job]:
-        """The jobs of ``scale`` whose agent and seed were asked for (``None``: all), in the
-        suite's order; a name or seed the suite does not have is an error that lists its own."""
+    def select(
+        self,
+        scale: str,
+        agents: list[str] | None,
+        seeds: list[int] | None,
+        envs: list[str] | None = None,
+    ) -> list[Job]:
+        """The jobs of ``scale`` whose env, agent and seed were asked for (``None``: all), in
+        the suite's order; a name or seed the suite does not have is an error that lists its
+        own."""
         jobs = self.jobs(scale)
         known_agents = self.scale(scale).get("agents", self.agents)
-        for asked, known, what in ((agents, known_agents, "agent"), (seeds, self.seeds, "seed")):
+        for asked, known, what in (
+            (envs, self.envs, "env"),
+            (agents, known_agents, "agent"),
+            (seeds, self.seeds, "seed"),
+        ):
             missing = [item for item in asked or () if item not in known]
             if missing:
                 raise ValueError(
@@ -99,7 +110,9 @@ class Suite:
         return [
             job
             for job in jobs
-            if (agents is None or job.agent in agents) and (seeds is None or job.seed in seeds)
+            if (envs is None or job.env in envs)
+            and (agents is None or job.agent in agents)
+            and (seeds is None or job.seed in seeds)
         ]
 
     def check(self, scale: str) -> None:
@@ -284,17 +297,19 @@ def run_suite(
     log: Any = None,
     agents: list[str] | None = None,
     seeds: list[int] | None = None,
+    envs: list[str] | None = None,
 ) -> list[Any]:
     """Run every job of ``suite`` at ``scale`` into ``out`` (default ``results/NAME-SCALE``);
     the ``Outcome`` of each. Configurations are checked before the first run starts.
 
-    ``agents`` / ``seeds`` run only those of the suite's cells (e.g. the key pair's seeds
-    first); the folder stays the suite's, and a later full run reuses what they finished."""
+    ``envs`` / ``agents`` / ``seeds`` run only those of the suite's cells (e.g. the key pair's
+    seeds first, or one env per core); the folder stays the suite's, and a later full run
+    reuses what they finished."""
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
     suite.check(scale)
-    jobs = suite.select(scale, agents, seeds)  # names a cell the suite lacks before any run
+    jobs = suite.select(scale, agents, seeds, envs)  # names a cell the suite lacks before any run
     out = results_folder(suite, scale, out)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_use(out), sigterm_as_interrupt():  # a killed suite stops its workers
@@ -324,13 +339,14 @@ def suite_status(
     out: str | Path | None = None,
     agents: list[str] | None = None,
     seeds: list[int] | None = None,
+    envs: list[str] | None = None,
 ) -> list[Any]:
     """Where each run of ``suite`` at ``scale`` stands in ``out`` (see
     :mod:`lcer.experiments.status`); reads only, so it is safe beside a running suite."""
     from lcer.experiments.status import job_statuses
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    jobs = suite.select(scale, agents, seeds)
+    jobs = suite.select(scale, agents, seeds, envs)
     out = results_folder(suite, scale, out)
     if not out.is_dir():
         raise ValueError(f"results folder {str(out)!r} does not exist (no run has started)")
