@@ -22,6 +22,7 @@ from lcer.presets import AgentSpec, env_preset, parse_agent
 
 FRAMEWORKS = ("sbx", "sb3")
 ENTROPY_MODES = ("auto", "fixed")  # SB3's -dim(A) target; α held at ent_coef_init
+PER_REFRESH = ("call", "step")  # lcer.agents.per_sbx
 
 
 def _opt(help_text: str, **extra: Any) -> Any:
@@ -88,6 +89,14 @@ class RunConfig:
         metadata={
             "help": "with normalize_observations on a goal task: 'shared' (one mean/std for "
             "achieved and desired goals, as HER's reference code; the presets) or 'per-key'"
+        },
+    )
+    per_refresh: str = field(
+        default="call",  # what a run written before this field had
+        metadata={
+            "help": "PER under SBX: write priorities back after each training call ('call', "
+            "one jitted loop, SBX's way) or after each gradient step ('step', as SB3 and the "
+            "thesis; slower). SB3's PER always refreshes per step"
         },
     )
     nonfinite: str = field(
@@ -289,6 +298,10 @@ def validate(config: RunConfig) -> None:
         raise ValueError(
             f"goal_statistics must be one of {GOAL_STATISTICS}, got {config.goal_statistics!r}"
         )
+    if config.per_refresh not in PER_REFRESH:
+        raise ValueError(f"per_refresh must be one of {PER_REFRESH}, got {config.per_refresh!r}")
+    if config.per_refresh == "step" and not config.agent_spec.method.agent_classes:
+        raise ValueError(f"per_refresh 'step' applies to the PER agents only, not {config.agent!r}")
     if config.nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):
@@ -362,6 +375,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "train_every": ("step", "episode"),
             "nonfinite": NONFINITE_POLICIES,
             "goal_statistics": GOAL_STATISTICS,
+            "per_refresh": PER_REFRESH,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import difflib
+import io
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -35,12 +38,19 @@ def register_envs() -> None:
 def register_robotics_envs() -> bool:
     """Register gymnasium-robotics' tasks (Fetch, Hand, ...); False when it is not installed.
 
-    Imported only when an id is not found otherwise, so locomotion runs never load it.
+    Imported only when an id is not found otherwise, so locomotion runs never load it. Its
+    import prints a notice about the Adroit tasks' rewards (which lcer does not use) to
+    stderr; that notice is dropped so that an error stays one line, anything else passes.
     """
+    captured = io.StringIO()
     try:
-        import gymnasium_robotics
+        with contextlib.redirect_stderr(captured):
+            import gymnasium_robotics
     except ImportError:
         return False
+    finally:
+        rest = [line for line in captured.getvalue().splitlines(True) if "AdroitHand" not in line]
+        sys.stderr.write("".join(rest))
     gym.register_envs(gymnasium_robotics)
     return True
 

@@ -203,7 +203,15 @@ def build_model(config: RunConfig, env: Any) -> Any:
         seed=config.seed,
         device=config.device,
         **learner_arguments(config, env),
+        **per_arguments(config),
     )
+
+
+def per_arguments(config: RunConfig) -> dict[str, Any]:
+    """SBX's PER agent's ``priority_refresh`` (SB3's PER always refreshes per step)."""
+    if config.agent_spec.method.agent_classes and config.framework == "sbx":
+        return {"priority_refresh": config.per_refresh}
+    return {}
 
 
 def learner_arguments(config: RunConfig, env: Any) -> dict[str, Any]:

@@ -167,6 +167,48 @@ def test_priorities_change_after_training(framework):
     assert np.all(leaves > 0)
 
 
+def _filled_per_agent(priority_refresh: str):
+    from lcer.agents.per_sbx import PERSAC
+
+    model = PERSAC(
+        "MlpPolicy",
+        gym.make("Pendulum-v1"),
+        replay_buffer_class=PrioritizedReplayBuffer,
+        learning_starts=200,
+        batch_size=32,
+        policy_kwargs={"net_arch": [16, 16]},
+        seed=0,
+        priority_refresh=priority_refresh,
+    )
+    model.learn(200)  # the warm-up only: 200 stored transitions, no gradient step yet
+    return model
+
+
+def _state(model) -> list[np.ndarray]:
+    leaves = jax.tree.leaves(model.policy.qf_state.params) + jax.tree.leaves(
+        model.policy.actor_state.params
+    )
+    return [np.asarray(leaf) for leaf in leaves] + [model.replay_buffer.tree.leaves(np.arange(200))]
+
+
+def test_sbx_per_step_refresh_is_one_call_per_gradient_step():
+    """'step': each gradient step draws under the priorities the previous step wrote, exactly
+    as G calls of one gradient step; 'call' draws all G mini-batches under the old ones."""
+    per_step, per_call, singles = (_filled_per_agent(r) for r in ("step", "call", "call"))
+    per_step.train(gradient_steps=3, batch_size=32)
+    per_call.train(gradient_steps=3, batch_size=32)
+    for _ in range(3):
+        singles.train(gradient_steps=1, batch_size=32)
+    for a, b in zip(_state(per_step), _state(singles), strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert per_step._n_updates == per_call._n_updates == 3
+    assert not all(
+        np.array_equal(a, b) for a, b in zip(_state(per_step), _state(per_call), strict=True)
+    )
+    with pytest.raises(ValueError, match="priority_refresh must be one of"):
+        _filled_per_agent("episode")
+
+
 def test_per_agents_need_the_prioritized_buffer():
     from lcer.agents.per_sbx import PERSAC
 

@@ -1,16 +1,20 @@
 """SBX (JAX) SAC with Prioritized Experience Replay: an importance-weighted critic loss and
 |TD error| written back as priorities.
 
-SBX draws all ``gradient_steps`` mini-batches of a training call at once and runs them in
-one jitted loop, so the priorities of a call's samples are those of the end of the previous
-call, and the |δ| each mini-batch yields (under the critic of its own gradient step) is
-written back after the call: a delay of at most one training call.
+Two ways to write priorities back (``priority_refresh``):
+
+- ``"call"`` (default, fast): SBX's way. All ``gradient_steps`` mini-batches of a training
+  call are drawn at once and run in one jitted loop, so a call's samples see the priorities
+  of the end of the previous call, and the |δ| each mini-batch yields (under the critic of
+  its own gradient step) is written back after the call: a delay of at most one call.
+- ``"step"`` (faithful): one draw, one jitted gradient step and one write-back per gradient
+  step, as SB3's PER and the thesis' PyTorch code; it costs a Python round trip per step.
 """
 
 from __future__ import annotations
 
 from functools import partial
-from typing import Any, cast
+from typing import Any, Literal, cast
 
 import flax
 import jax
@@ -21,10 +25,23 @@ from sbx.common.type_aliases import ReplayBufferSamplesNp
 
 from lcer.buffers.per import PrioritizedReplayBuffer
 
+PRIORITY_REFRESH = ("call", "step")
+
 
 class PERSAC(SAC):
     """``sbx.SAC`` for a :class:`PrioritizedReplayBuffer` (give it as
-    ``replay_buffer_class``); everything else is SBX's SAC."""
+    ``replay_buffer_class``); everything else is SBX's SAC. ``priority_refresh``: see the
+    module docstring."""
+
+    def __init__(
+        self, *args: Any, priority_refresh: Literal["call", "step"] = "call", **kwargs: Any
+    ) -> None:
+        if priority_refresh not in PRIORITY_REFRESH:
+            raise ValueError(
+                f"priority_refresh must be one of {PRIORITY_REFRESH}, got {priority_refresh!r}"
+            )
+        self.priority_refresh = priority_refresh
+        super().__init__(*args, **kwargs)
 
     def _setup_model(self) -> None:
         super()._setup_model()
@@ -35,9 +52,6 @@ class PERSAC(SAC):
             )
 
     def train(self, gradient_steps: int, batch_size: int) -> None:
-        buffer = cast(PrioritizedReplayBuffer, self.replay_buffer)  # _setup_model checked it
-        samples = buffer.sample(batch_size * gradient_steps, env=self._vec_normalize_env)
-        indices, weights = buffer.last_indices.copy(), buffer.last_weights.copy()
         self._update_learning_rate(
             self.policy.actor_state.opt_state,
             learning_rate=self.lr_schedule(self._current_progress_remaining),
@@ -50,6 +64,28 @@ class PERSAC(SAC):
             name="learning_rate_critic",
         )
         self._maybe_reset_params()
+        if self.priority_refresh == "call":
+            info, td_errors = self._train_and_write_back(gradient_steps, batch_size)
+        else:
+            steps = [self._train_and_write_back(1, batch_size) for _ in range(gradient_steps)]
+            info = steps[-1][0]  # the last step's losses, as the call mode logs
+            td_errors = np.concatenate([td for _, td in steps])
+        actor_loss, qf_loss, ent_coef_loss, ent_coef = info
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/actor_loss", actor_loss.item())
+        self.logger.record("train/critic_loss", qf_loss.item())
+        self.logger.record("train/ent_coef_loss", ent_coef_loss.item())
+        self.logger.record("train/ent_coef", ent_coef.item())
+        self.logger.record("train/mean_abs_td_error", float(np.mean(td_errors)))
+
+    def _train_and_write_back(
+        self, gradient_steps: int, batch_size: int
+    ) -> tuple[tuple[jax.Array, ...], np.ndarray]:
+        """Draw ``gradient_steps`` mini-batches at once, run them in one jitted loop and
+        write their |δ| back as priorities; the last step's losses and the |δ|."""
+        buffer = cast(PrioritizedReplayBuffer, self.replay_buffer)  # _setup_model checked it
+        samples = buffer.sample(batch_size * gradient_steps, env=self._vec_normalize_env)
+        indices, weights = buffer.last_indices.copy(), buffer.last_weights.copy()
         data = ReplayBufferSamplesNp(
             samples.observations.numpy(),
             samples.actions.numpy(),
@@ -63,7 +99,7 @@ class PERSAC(SAC):
             self.policy.actor_state,
             self.ent_coef_state,
             self.key,
-            (actor_loss, qf_loss, ent_coef_loss, ent_coef),
+            info,
             td_errors,
         ) = self._train_weighted(
             self.tau,
@@ -78,14 +114,10 @@ class PERSAC(SAC):
             self.ent_coef_state,
             self.key,
         )
-        buffer.update_priorities(indices, np.asarray(td_errors))
+        td_errors = np.asarray(td_errors)
+        buffer.update_priorities(indices, td_errors)
         self._n_updates += gradient_steps
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/actor_loss", actor_loss.item())
-        self.logger.record("train/critic_loss", qf_loss.item())
-        self.logger.record("train/ent_coef_loss", ent_coef_loss.item())
-        self.logger.record("train/ent_coef", ent_coef.item())
-        self.logger.record("train/mean_abs_td_error", float(np.mean(td_errors)))
+        return info, td_errors
 
     @staticmethod
     @jax.jit
