@@ -34,9 +34,11 @@ UNIFORM = {
 }
 
 
-def timed(algo: str, agent: str, framework: str, data: dict, n: int, repeats: int):
+def timed(algo: str, agent: str, framework: str, data: dict, n: int, repeats: int, **settings):
+    """Gradient steps of one env step's training call and its median wall time; ``settings``
+    are further ``lcer train`` settings (e.g. ``per_refresh``)."""
     config = resolve_config(
-        ENV, agent, {"algo": algo, "framework": framework, "buffer_size": n, "seed": 0}
+        ENV, agent, {"algo": algo, "framework": framework, "buffer_size": n, "seed": 0, **settings}
     )
     model = build_model(config, make_env(ENV))
     model.set_logger(configure(None, []))
