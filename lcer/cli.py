@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from lcer.config import add_config_arguments, overrides_from_args
 
@@ -236,30 +236,19 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         from lcer.experiments.status import format_status
         from lcer.experiments.suite import suite_status
 
-        statuses = suite_status(
-            args.suite,
-            scale=args.scale,
-            out=args.out,
-            agents=args.agents,
-            seeds=args.seeds,
-            envs=args.envs,
-        )
+        statuses = suite_status(args.suite, **_suite_cells(args))
         print(format_status(statuses))
         return 0
     try:
         outcomes = run_suite(
             args.suite,
-            scale=args.scale,
-            out=args.out,
+            **_suite_cells(args),
             workers=args.workers,
             backend=args.backend,
             address=args.address,
             cpus_per_run=args.cpus_per_run,
             gpus_per_run=args.gpus_per_run,
             log=lambda line: print(line, flush=True),
-            agents=args.agents,
-            seeds=args.seeds,
-            envs=args.envs,
         )
     except KeyboardInterrupt:
         print("\nlcer suite: interrupted; rerun the same command to resume", file=sys.stderr)
@@ -270,6 +259,17 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     elapsed = time.perf_counter() - start
     print(f"{len(outcomes) - len(failed)} of {len(outcomes)} runs finished ({elapsed:.0f} s)")
     return 1 if failed else 0
+
+
+def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
+    """The scale, results folder and chosen cells that ``suite run`` and ``status`` share."""
+    return {
+        "scale": args.scale,
+        "out": args.out,
+        "agents": args.agents,
+        "seeds": args.seeds,
+        "envs": args.envs,
+    }
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -144,22 +144,26 @@ def test_sbx_weighted_critic_loss_equals_sbx_with_unit_weights():
     assert td.shape == (32,) and bool(jnp.all(td >= 0))
 
 
+def _pendulum_agent(agent_class, **kwargs):
+    """A small PER SAC on Pendulum-v1, batch 32, 16x16 networks, seed 0."""
+    return agent_class(
+        "MlpPolicy",
+        gym.make("Pendulum-v1"),
+        replay_buffer_class=PrioritizedReplayBuffer,
+        batch_size=32,
+        policy_kwargs={"net_arch": [16, 16]},
+        seed=0,
+        **kwargs,
+    )
+
+
 @pytest.mark.parametrize("framework", ["sbx", "sb3"])
 def test_priorities_change_after_training(framework):
     if framework == "sbx":
         from lcer.agents.per_sbx import PERSAC as Agent
     else:
         from lcer.agents.per_sb3 import TorchPERSAC as Agent
-    model = Agent(
-        "MlpPolicy",
-        gym.make("Pendulum-v1"),
-        replay_buffer_class=PrioritizedReplayBuffer,
-        learning_starts=100,
-        batch_size=32,
-        gradient_steps=2,
-        policy_kwargs={"net_arch": [16, 16]},
-        seed=0,
-    )
+    model = _pendulum_agent(Agent, learning_starts=100, gradient_steps=2)
     model.learn(300)
     leaves = model.replay_buffer.tree.leaves(np.arange(300))
     assert np.unique(leaves).size > 50  # priorities no longer all at the initial maximum
@@ -170,16 +174,7 @@ def test_priorities_change_after_training(framework):
 def _filled_per_agent(priority_refresh: str):
     from lcer.agents.per_sbx import PERSAC
 
-    model = PERSAC(
-        "MlpPolicy",
-        gym.make("Pendulum-v1"),
-        replay_buffer_class=PrioritizedReplayBuffer,
-        learning_starts=200,
-        batch_size=32,
-        policy_kwargs={"net_arch": [16, 16]},
-        seed=0,
-        priority_refresh=priority_refresh,
-    )
+    model = _pendulum_agent(PERSAC, learning_starts=200, priority_refresh=priority_refresh)
     model.learn(200)  # the warm-up only: 200 stored transitions, no gradient step yet
     return model
 
