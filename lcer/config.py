@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from lcer.buffers.finite import NONFINITE_POLICIES
+from lcer.buffers.per import PRIORITY_REFRESH
 from lcer.envs import check_env_id
 from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
 from lcer.normalization import GOAL_STATISTICS
@@ -22,7 +23,6 @@ from lcer.presets import AgentSpec, env_preset, parse_agent
 
 FRAMEWORKS = ("sbx", "sb3")
 ENTROPY_MODES = ("auto", "fixed")  # SB3's -dim(A) target; α held at ent_coef_init
-PER_REFRESH = ("call", "step")  # lcer.agents.per_sbx
 
 
 def _opt(help_text: str, **extra: Any) -> Any:
@@ -298,8 +298,10 @@ def validate(config: RunConfig) -> None:
         raise ValueError(
             f"goal_statistics must be one of {GOAL_STATISTICS}, got {config.goal_statistics!r}"
         )
-    if config.per_refresh not in PER_REFRESH:
-        raise ValueError(f"per_refresh must be one of {PER_REFRESH}, got {config.per_refresh!r}")
+    if config.per_refresh not in PRIORITY_REFRESH:
+        raise ValueError(
+            f"per_refresh must be one of {PRIORITY_REFRESH}, got {config.per_refresh!r}"
+        )
     if config.per_refresh == "step" and not config.agent_spec.method.agent_classes:
         raise ValueError(f"per_refresh 'step' applies to the PER agents only, not {config.agent!r}")
     if config.nonfinite not in NONFINITE_POLICIES:
@@ -375,7 +377,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "train_every": ("step", "episode"),
             "nonfinite": NONFINITE_POLICIES,
             "goal_statistics": GOAL_STATISTICS,
-            "per_refresh": PER_REFRESH,
+            "per_refresh": PRIORITY_REFRESH,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

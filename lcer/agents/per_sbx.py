@@ -23,9 +23,7 @@ import numpy as np
 from sbx import SAC
 from sbx.common.type_aliases import ReplayBufferSamplesNp
 
-from lcer.buffers.per import PrioritizedReplayBuffer
-
-PRIORITY_REFRESH = ("call", "step")
+from lcer.buffers.per import PRIORITY_REFRESH, PrioritizedReplayBuffer
 
 
 class PERSAC(SAC):
