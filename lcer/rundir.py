@@ -174,9 +174,16 @@ class RunDirectory:
         os.replace(tmp, self.progress_path)
 
     # ------------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, model: Any, timesteps: int, state: dict[str, Any]) -> Path:
-        """model + replay buffer + state, renamed into place only once complete; state.json
-        records the size and SHA-256 of every other file, so that a resume can check them."""
+    def save_checkpoint(
+        self,
+        model: Any,
+        timesteps: int,
+        state: dict[str, Any],
+        extras: dict[str, bytes] | None = None,
+    ) -> Path:
+        """model + replay buffer + ``extras`` (file name: bytes) + state, renamed into place
+        only once complete; state.json records the size and SHA-256 of every other file, so
+        that a resume can check them."""
         self.checkpoints_dir.mkdir(parents=True, exist_ok=True)
         final = self.checkpoints_dir / f"step_{timesteps:010d}"
         tmp = self.checkpoints_dir / f".tmp_step_{timesteps:010d}"
@@ -189,6 +196,8 @@ class RunDirectory:
             normalizer = model.get_vec_normalize_env()
             if normalizer is not None:  # its running statistics belong to the model
                 normalizer.save(tmp / VEC_NORMALIZE)
+            for name, data in (extras or {}).items():
+                (tmp / name).write_bytes(data)
             files = {path.name: file_digest(path) for path in sorted(tmp.iterdir())}
             record = {**state, "timesteps": timesteps, "files": files}
             _atomic_write(tmp / "state.json", json.dumps(record) + "\n", durable=True)

@@ -26,3 +26,38 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+class StopRequest:
+    """Set by the first SIGTERM or SIGINT inside :func:`stop_at_a_safe_point`."""
+
+    def __init__(self) -> None:
+        self.signal: int | None = None
+
+    @property
+    def requested(self) -> bool:
+        return self.signal is not None
+
+
+@contextmanager
+def stop_at_a_safe_point(request: StopRequest) -> Iterator[StopRequest]:
+    """Inside the block the first SIGTERM or SIGINT only sets ``request``, so that the
+    training loop can checkpoint the step it is at and then stop (nothing lost); a second one
+    raises ``KeyboardInterrupt`` at once. A signal the process ignores stays ignored (a
+    suite's worker ignores Ctrl-C). Outside the main thread it is never set."""
+    if threading.current_thread() is not threading.main_thread():
+        yield request
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if request.requested:
+            raise KeyboardInterrupt(f"signal {signum}")
+        request.signal = signum
+
+    handled = [s for s in (signal.SIGTERM, signal.SIGINT) if signal.getsignal(s) != signal.SIG_IGN]
+    previous = {sig: signal.signal(sig, handler) for sig in handled}
+    try:
+        yield request
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)

@@ -21,10 +21,11 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from lcer.config import RunConfig, resolve_config
 from lcer.envs import is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
+from lcer.exact_resume import RESUME_STATE, EpisodeRecorder, capture, restore
 from lcer.learners import LEARNERS
 from lcer.registry import load
 from lcer.rundir import VEC_NORMALIZE, RunDirectory
-from lcer.signals import sigterm_as_interrupt
+from lcer.signals import StopRequest, stop_at_a_safe_point
 from lcer.termination import never_terminates, termination_fn_for
 
 
@@ -264,7 +265,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     from stable_baselines3.common.logger import configure
 
     algorithm = agent_class(config)
-    env = task_env(config)
+    env = EpisodeRecorder(task_env(config))  # what a checkpoint needs to continue the episode
     eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"
         env = _normalized(env, config, None)
@@ -277,17 +278,15 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
         start_env_step = int(state.get("env_steps", start_step + config.warmup_offset))
         resumed_from = start_step
-        if hasattr(model.replay_buffer, "flush_episodes"):  # HER mixup: close the episode
-            model.replay_buffer.flush_episodes()
-        # fresh env episode after the restart; seeded by step so a resume is reproducible
-        model.set_random_seed(config.seed + start_env_step)
+        _continue_where_it_stopped(model, checkpoint, run, config.seed + start_env_step)
         run.restore_progress(start_step, state.get("row"))
     else:
         if resume:  # interrupted before its first checkpoint: start over
             run.restore_progress(0, None)
         model = build_model(config, env)
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
-    callback = RunCallback(config, run, eval_envs, wall_offset, progress)
+    stop = StopRequest()
+    callback = RunCallback(config, run, eval_envs, wall_offset, progress, stop, resumed_from)
     callbacks: Any = callback
     extra = config.agent_spec.method.callback
     if extra is not None:  # MBPO's model fits and rollouts
@@ -297,7 +296,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
             [load(extra)(start_after=max(config.learning_starts, 2)), callback]
         )
     try:
-        with sigterm_as_interrupt():
+        with stop_at_a_safe_point(stop):
             model.learn(
                 total_timesteps=config.total_env_steps - start_env_step,
                 callback=callbacks,
@@ -344,8 +343,11 @@ def _load_newest_intact_checkpoint(
                 run_env = env
                 if config.normalize_observations:  # continue with the checkpoint's statistics
                     run_env = _normalized(env.venv, config, checkpoint / VEC_NORMALIZE)
-                model = algorithm.load(checkpoint / "model.zip", env=run_env, device=config.device)
-                model.load_replay_buffer(checkpoint / "replay_buffer.pkl")
+                model = algorithm.load(
+                    checkpoint / "model.zip", env=run_env, device=config.device, force_reset=False
+                )
+                # the episode may go on (exact resume), so its last trajectory stays open
+                model.load_replay_buffer(checkpoint / "replay_buffer.pkl", truncate_last_traj=False)
             except Exception as exc:  # intact bytes that do not load (e.g. another version)
                 problem = f"it does not load ({type(exc).__name__}: {exc})"
         if problem is not None:
@@ -368,6 +370,30 @@ def _load_newest_intact_checkpoint(
     return None
 
 
+def _continue_where_it_stopped(model: Any, checkpoint: Path, run: RunDirectory, seed: int) -> None:
+    """Rebuild the checkpoint's running episode and random states (:mod:`lcer.exact_resume`),
+    so that the run goes on bit for bit; where that cannot be done (a checkpoint of an older
+    lcer, an env that replays differently), say so and start a new episode seeded by step,
+    closing the buffer's open trajectory."""
+    saved = checkpoint / RESUME_STATE
+    why = restore(model, saved.read_bytes()) if saved.is_file() else "an older lcer wrote it"
+    if why is None:
+        return
+    print(
+        f"lcer: {run.path} resumes from {checkpoint.name} with a new episode, not bit for bit "
+        f"({why})",
+        file=sys.stderr,
+        flush=True,
+    )
+    buffer = model.replay_buffer
+    if hasattr(buffer, "truncate_last_trajectory"):  # SB3's HER buffer
+        buffer.truncate_last_trajectory()
+    if hasattr(buffer, "flush_episodes"):  # HER mixup: close the episode
+        buffer.flush_episodes()
+    model._last_obs = None  # learn() resets the env
+    model.set_random_seed(seed)
+
+
 def _normalized(env: Any, config: RunConfig, stats: Path | None) -> Any:
     """``VecNormalize`` of observations (and goals) only; rewards stay the task's. Goals share
     one mean/std unless ``goal_statistics = "per-key"`` (:mod:`lcer.normalization`)."""
@@ -388,7 +414,12 @@ class RunCallback(BaseCallback):
 
     Steps are counted the thesis' way unless ``count_warmup``: step 0 is the end of the
     random warm-up, and ``timesteps`` in ``progress.csv`` counts the policy's env steps
-    after it (``env_steps`` counts all of them)."""
+    after it (``env_steps`` counts all of them).
+
+    The evaluation runs where the step's callback is (after the env step, before the step is
+    stored and trained on). Its checkpoint waits for the next rollout's start: only there has
+    SB3 stored the transition and made the gradient steps, so that a resume continues with
+    the next env step exactly. A stop request (SIGTERM, Ctrl-C) checkpoints there too."""
 
     model: OffPolicyAlgorithm
 
@@ -399,9 +430,15 @@ class RunCallback(BaseCallback):
         eval_envs: list[Any],
         wall_offset: float,
         progress: bool,
+        stop: StopRequest | None = None,
+        resumed_from: int | None = None,
     ) -> None:
         super().__init__()
         self.config, self.run, self.eval_envs = config, run, eval_envs
+        self.stop = stop or StopRequest()
+        self._saved_step = resumed_from  # the step of the newest checkpoint on disk
+        self._checkpoint_due = False
+        self._unwritten_rows: list[dict[str, Any]] = []  # rows wait for their checkpoint
         self.wall_offset = wall_offset
         self.session_start = time.perf_counter()
         self.show_progress = progress
@@ -434,6 +471,32 @@ class RunCallback(BaseCallback):
             self.bar.update(step - self.bar.n)
             self._refresh_rates()
         return True
+
+    def _on_rollout_start(self) -> None:
+        if self._checkpoint_due or self.stop.requested:
+            self._checkpoint()
+        if self.stop.requested:
+            raise KeyboardInterrupt(f"signal {self.stop.signal}: checkpoint at {self._saved_step}")
+
+    def _on_training_end(self) -> None:
+        if self._checkpoint_due:
+            self._checkpoint()
+
+    def _checkpoint(self) -> None:
+        """Checkpoint the current step (once), then write the rows that waited for it: a row
+        on disk always has a checkpoint at or after it."""
+        step = self.num_timesteps - self.config.warmup_offset
+        if step > 0 and step != self._saved_step:  # none in the warm-up: a resume starts over
+            state = {
+                "wall_time_s": round(self.wall_time(), 3),
+                "env_steps": int(self.num_timesteps),
+                "row": self._unwritten_rows[-1] if self._unwritten_rows else None,
+            }
+            self.run.save_checkpoint(self.model, step, state, {RESUME_STATE: capture(self.model)})
+            self._saved_step = step
+        for row in self._unwritten_rows:
+            self.run.append_progress(row)
+        self._unwritten_rows, self._checkpoint_due = [], False
 
     def _refresh_rates(self) -> None:
         now = time.perf_counter()
@@ -481,10 +544,11 @@ class RunCallback(BaseCallback):
         self.logger.record("buffer/nonfinite_skipped", row["nonfinite_skipped"])
         self.logger.dump(step)
         if step % self.config.checkpoint_every == 0 or step == self.config.steps:
-            # checkpoint first: a row on disk always has a checkpoint at or after it
-            state = {"wall_time_s": row["wall_time_s"], "env_steps": row["env_steps"], "row": row}
-            self.run.save_checkpoint(self.model, step, state)
-        self.run.append_progress(row)
+            self._checkpoint_due = True
+        if self._checkpoint_due:
+            self._unwritten_rows.append(row)
+        else:
+            self.run.append_progress(row)
 
     def close(self) -> None:
         if self.bar is not None:

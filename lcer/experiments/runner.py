@@ -22,6 +22,7 @@ from lcer.experiments.jobs import Job, Rows, TrainJob
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 ERROR_FILE = "error.txt"
+STOP_GRACE_S = 60  # a stopped worker's time to checkpoint the step it is at
 
 __all__ = [
     "Job",
@@ -83,7 +84,9 @@ def _pin(share: list[int]) -> None:
 
 
 def _job_process(job: Job, out: str, share: list[int], conn: Connection) -> None:
-    """A worker: pinned to ``share``, runs one job and sends back ``(rows, error)``."""
+    """A worker: pinned to ``share``, runs one job and sends back ``(rows, error)``. Ctrl-C
+    reaches the whole process group; the suite stops its workers itself (SIGTERM), once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _pin(share)
     conn.send(execute(job, out))
     conn.close()
@@ -165,12 +168,14 @@ def run_jobs(
                 if on_done is not None:
                     on_done(outcome)
     except BaseException:
-        # Ctrl-C / SIGTERM: stop the workers now; their runs resume from their checkpoints
+        # Ctrl-C / SIGTERM: stop the workers; each checkpoints the step it is at (it finishes
+        # that step or evaluation first), and one that takes too long is killed, to resume
+        # from its previous checkpoint
         processes = [process for _, process, _ in running.values()]
         for process in processes:
             process.terminate()
         for process in processes:  # gone now, so that exiting never waits on a worker
-            process.join(timeout=10)
+            process.join(timeout=STOP_GRACE_S)
             if process.is_alive():
                 process.kill()
                 process.join()

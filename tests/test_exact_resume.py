@@ -1,0 +1,121 @@
+"""A stopped run resumes bit for bit: SIGTERM checkpoints the step the run is at, and the
+resume rebuilds the running episode and the random states (lcer.exact_resume)."""
+
+import json
+import pickle
+import signal
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+from test_train_cli import MIXUP, TINY
+
+from lcer.cli import main
+from lcer.exact_resume import RESUME_STATE
+from lcer.rundir import RunDirectory
+from lcer.training import RunCallback, learner_class
+
+TIMING = ("wall_time_s", "cluster_update_time_s")
+HOPPER = "Hopper-v5"  # the first policies fall within ~10 steps: a stop between two ends
+HER = [*MIXUP, "--eval-every", "150", "--checkpoint-every", "150"]  # 50-step episodes
+
+
+def _args(out, agent, name, env=HOPPER):
+    return ["train", "--env", env, "--agent", agent, "--out", str(out), "--name", name]
+
+
+def _stop_at(monkeypatch, step):
+    """SIGTERM to this process right after env step ``step``, as ``kill`` would send it."""
+    original = RunCallback._on_step
+
+    def on_step(self):
+        if self.num_timesteps - self.config.warmup_offset == step:
+            signal.raise_signal(signal.SIGTERM)
+        return original(self)
+
+    monkeypatch.setattr(RunCallback, "_on_step", on_step)
+
+
+def _untimed(rows):
+    return [{k: v for k, v in row.items() if k not in TIMING} for row in rows]
+
+
+def _actions(run):
+    """The final policy's actions on fixed observations: equal only if every weight is."""
+    config = run.config()
+    model = learner_class(config).load(run.final_model_path, device="cpu")
+    space = model.observation_space
+    space.seed(0)
+    samples = [space.sample() for _ in range(16)]
+    if isinstance(space, spaces.Dict):
+        obs = {key: np.stack([sample[key] for sample in samples]) for key in space.spaces}
+    else:
+        obs = np.stack(samples)
+    return model.predict(obs, deterministic=True)[0]
+
+
+@pytest.mark.parametrize(
+    "env,agent,extra,stop,saved_at,mid_episode",
+    [
+        (HOPPER, "sac", [], 145, 145, True),  # SBX, stopped between two checkpoints
+        (HOPPER, "lcer-rm", MIXUP, 200, 200, True),  # the stop falls on a checkpoint step
+        (HOPPER, "sac", ["--framework", "sb3"], 125, 125, True),  # PyTorch's RNG, SB3's buffer
+        # one rollout is an episode: the checkpoint waits for its end; open HER episodes,
+        # observation statistics
+        (
+            "FetchReach-v4",
+            "her-lcer-rm",
+            [*HER, "--normalize-observations", "true"],
+            170,
+            200,
+            False,
+        ),
+    ],
+)
+def test_a_stopped_run_resumes_bit_for_bit(
+    tmp_path, monkeypatch, capsys, env, agent, extra, stop, saved_at, mid_episode
+):
+    common = [*TINY, *extra, "--seed", "3"]
+    assert main([*_args(tmp_path, agent, "straight", env), *common]) == 0
+    straight = RunDirectory(tmp_path / "straight")
+
+    with monkeypatch.context() as patch:
+        _stop_at(patch, stop)
+        assert main([*_args(tmp_path, agent, "stopped", env), *common]) == 130
+    stopped = RunDirectory(tmp_path / "stopped")
+    assert stopped.latest_checkpoint().name == f"step_{saved_at:010d}"  # the step it was at
+    resume_state = pickle.loads((stopped.latest_checkpoint() / RESUME_STATE).read_bytes())
+    assert bool(resume_state["episode"]["actions"]) == mid_episode  # steps to replay
+    every = straight.config().eval_every
+    assert [r["timesteps"] for r in stopped.read_progress()] == list(
+        range(every, saved_at + 1, every)
+    )
+    capsys.readouterr()
+
+    assert main(["train", "--resume", str(stopped.path), "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert f"resumed from the checkpoint at step {saved_at}" in captured.out
+    assert "not bit for bit" not in captured.err
+    assert _untimed(stopped.read_progress()) == _untimed(straight.read_progress())
+    assert np.array_equal(_actions(stopped), _actions(straight))
+
+
+def test_a_checkpoint_without_the_episode_resumes_with_a_new_one(tmp_path, monkeypatch, capsys):
+    """A checkpoint of an older lcer (no resume state): a new episode, said in one line."""
+    with monkeypatch.context() as patch:
+        _stop_at(patch, 145)
+        assert main([*_args(tmp_path, "sac", "old"), *TINY]) == 130
+    run = RunDirectory(tmp_path / "old")
+    checkpoint = run.latest_checkpoint()
+    state = json.loads((checkpoint / "state.json").read_text())
+    del state["files"][RESUME_STATE]  # as lcer wrote checkpoints before it kept the episode
+    (checkpoint / RESUME_STATE).unlink()
+    (checkpoint / "state.json").write_text(json.dumps(state))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        f"lcer: {run.path} resumes from {checkpoint.name} with a new episode, not bit for bit "
+        "(an older lcer wrote it)"
+    ]
+    assert [r["timesteps"] for r in run.read_progress()] == [100, 200, 300]
