@@ -167,6 +167,7 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, 
     rerun = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr
     assert "4 of 4 runs finished" in rerun.stdout
+    assert "not bit for bit" not in rerun.stderr  # stopped workers kept their episodes
     assert {name: stamps(out)[name] for name in finished} == first  # untouched
     for progress in out.glob("*/progress.csv"):
         steps = [int(line.split(",")[0]) for line in progress.read_text().splitlines()[1:]]
