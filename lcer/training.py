@@ -376,7 +376,10 @@ def _continue_where_it_stopped(model: Any, checkpoint: Path, run: RunDirectory, 
     lcer, an env that replays differently), say so and start a new episode seeded by step,
     closing the buffer's open trajectory."""
     saved = checkpoint / RESUME_STATE
-    why = restore(model, saved.read_bytes()) if saved.is_file() else "an older lcer wrote it"
+    try:
+        why = restore(model, saved.read_bytes()) if saved.is_file() else "an older lcer wrote it"
+    except Exception as exc:  # e.g. pickled by another library version
+        why = f"its resume state does not load: {type(exc).__name__}: {exc}"
     if why is None:
         return
     print(

@@ -12,7 +12,7 @@ from test_train_cli import MIXUP, TINY
 
 from lcer.cli import main
 from lcer.exact_resume import RESUME_STATE
-from lcer.rundir import RunDirectory
+from lcer.rundir import RunDirectory, file_digest
 from lcer.training import RunCallback, learner_class
 
 TIMING = ("wall_time_s", "cluster_update_time_s")
@@ -100,22 +100,46 @@ def test_a_stopped_run_resumes_bit_for_bit(
     assert np.array_equal(_actions(stopped), _actions(straight))
 
 
-def test_a_checkpoint_without_the_episode_resumes_with_a_new_one(tmp_path, monkeypatch, capsys):
-    """A checkpoint of an older lcer (no resume state): a new episode, said in one line."""
+def _other_actions(state):
+    episode = state["episode"]
+    return {**state, "episode": {**episode, "actions": [0 * a for a in episode["actions"]]}}
+
+
+@pytest.mark.parametrize(
+    "damage,why",
+    [
+        (None, "an older lcer wrote it"),  # checkpoints before lcer kept the episode
+        (lambda state: {**state, "episode": None}, "the checkpoint holds no running episode"),
+        (_other_actions, "the replayed episode does not reach the checkpoint's observation"),
+        (lambda state: b"not a pickle", "its resume state does not load: UnpicklingError"),
+    ],
+    ids=["older lcer", "no episode", "other actions", "not a pickle"],
+)
+def test_a_checkpoint_without_its_episode_resumes_with_a_new_one(
+    tmp_path, monkeypatch, capsys, damage, why
+):
+    """Intact bytes that cannot give the episode back: a new episode, said in one line."""
     with monkeypatch.context() as patch:
         _stop_at(patch, 145)
         assert main([*_args(tmp_path, "sac", "old"), *TINY]) == 130
     run = RunDirectory(tmp_path / "old")
     checkpoint = run.latest_checkpoint()
     state = json.loads((checkpoint / "state.json").read_text())
-    del state["files"][RESUME_STATE]  # as lcer wrote checkpoints before it kept the episode
-    (checkpoint / RESUME_STATE).unlink()
+    saved = checkpoint / RESUME_STATE
+    if damage is None:
+        del state["files"][RESUME_STATE]
+        saved.unlink()
+    else:  # written with its checksum, so that the checkpoint counts as intact
+        damaged = damage(pickle.loads(saved.read_bytes()))
+        saved.write_bytes(damaged if isinstance(damaged, bytes) else pickle.dumps(damaged))
+        state["files"][RESUME_STATE] = file_digest(saved)
     (checkpoint / "state.json").write_text(json.dumps(state))
     capsys.readouterr()
     assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
+    assert len(err) == 1
+    assert err[0].startswith(
         f"lcer: {run.path} resumes from {checkpoint.name} with a new episode, not bit for bit "
-        "(an older lcer wrote it)"
-    ]
+        f"({why}"
+    )
     assert [r["timesteps"] for r in run.read_progress()] == [100, 200, 300]
