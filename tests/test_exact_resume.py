@@ -71,6 +71,7 @@ def _actions(run):
             False,
         ),
     ],
+    ids=["sbx sac", "sbx lcer-rm", "sb3 sac", "sbx her-lcer-rm"],
 )
 def test_a_stopped_run_resumes_bit_for_bit(
     tmp_path, monkeypatch, capsys, env, agent, extra, stop, saved_at, mid_episode
