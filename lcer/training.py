@@ -321,6 +321,15 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
     return TrainResult(run.path, run.read_progress(), resumed_from=resumed_from)
 
 
+class StoppedAtCheckpoint(KeyboardInterrupt):
+    """A stop request (SIGTERM, Ctrl-C) ended the run after it checkpointed the step it was
+    at (``step``; ``None`` in the warm-up, which a resume starts again)."""
+
+    def __init__(self, step: int | None) -> None:
+        super().__init__(step)
+        self.step = step
+
+
 class DamagedRunError(ValueError):
     """A run has checkpoints, and none of them is intact."""
 
@@ -479,7 +488,7 @@ class RunCallback(BaseCallback):
         if self._checkpoint_due or self.stop.requested:
             self._checkpoint()
         if self.stop.requested:
-            raise KeyboardInterrupt(f"signal {self.stop.signal}: checkpoint at {self._saved_step}")
+            raise StoppedAtCheckpoint(self._saved_step)
 
     def _on_training_end(self) -> None:
         if self._checkpoint_due:

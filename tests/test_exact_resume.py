@@ -91,7 +91,7 @@ def test_a_stopped_run_resumes_bit_for_bit(
     assert [r["timesteps"] for r in stopped.read_progress()] == list(
         range(every, saved_at + 1, every)
     )
-    capsys.readouterr()
+    assert f"stopped at step {saved_at}, checkpointed; continue with" in capsys.readouterr().err
 
     assert main(["train", "--resume", str(stopped.path), "--no-progress"]) == 0
     captured = capsys.readouterr()
