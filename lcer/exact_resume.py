@@ -26,7 +26,7 @@ RESUME_STATE = "resume_state.pkl"
 
 
 class EpisodeRecorder(gym.Wrapper):
-    """Records how the running episode began and every action since (a few kB at most)."""
+    """Records how the running episode began and every action since (one episode's worth)."""
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
