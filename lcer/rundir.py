@@ -214,9 +214,27 @@ class RunDirectory:
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
         _fsync_directory(self.checkpoints_dir)
-        for old in self.checkpoints()[:-KEEP_CHECKPOINTS]:
-            shutil.rmtree(old, ignore_errors=True)
+        self._rotate()
         return final
+
+    def _rotate(self) -> None:
+        """Keep the newest ``KEEP_CHECKPOINTS`` scheduled checkpoints, and a stop's checkpoint
+        (``"stop": true`` in its state: where a SIGTERM found the run) only while it is the
+        newest, so that a stop never pushes out the scheduled steps that analyses read."""
+        checkpoints = self.checkpoints()
+        stops = [c for c in checkpoints if self._is_stop(c)]
+        superseded = [c for c in stops if c != checkpoints[-1]]
+        scheduled = [c for c in checkpoints if c not in stops]
+        for old in superseded + scheduled[:-KEEP_CHECKPOINTS]:
+            shutil.rmtree(old, ignore_errors=True)
+
+    @staticmethod
+    def _is_stop(checkpoint: Path) -> bool:
+        try:
+            state = json.loads((checkpoint / "state.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError):  # damaged: rotated like a scheduled one
+            return False
+        return isinstance(state, dict) and state.get("stop") is True
 
     def checkpoints(self) -> list[Path]:
         """Checkpoint folders, oldest first (damaged ones included: see

@@ -503,6 +503,7 @@ class RunCallback(BaseCallback):
                 "wall_time_s": round(self.wall_time(), 3),
                 "env_steps": int(self.num_timesteps),
                 "row": self._unwritten_rows[-1] if self._unwritten_rows else None,
+                "stop": not self._checkpoint_due,  # a stop's own: rotated out once superseded
             }
             self.run.save_checkpoint(self.model, step, state, {RESUME_STATE: capture(self.model)})
             self._saved_step = step

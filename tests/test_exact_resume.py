@@ -98,6 +98,8 @@ def test_a_stopped_run_resumes_bit_for_bit(
     assert f"resumed from the checkpoint at step {saved_at}" in captured.out
     assert "not bit for bit" not in captured.err
     assert _untimed(stopped.read_progress()) == _untimed(straight.read_progress())
+    names = [[c.name for c in run.checkpoints()] for run in (stopped, straight)]
+    assert names[0] == names[1]  # the stop's checkpoint went once superseded
     assert np.array_equal(_actions(stopped), _actions(straight))
 
 

@@ -80,6 +80,18 @@ def test_checkpoints_are_complete_or_invisible(run):
     assert json.loads(run.state_path.read_text())["finished"] is True
 
 
+def test_a_stops_checkpoint_stays_only_while_it_is_the_newest(run):
+    """A SIGTERM's checkpoint between two scheduled ones never pushes a scheduled one out."""
+    model, names = FakeModel(), lambda: [c.name for c in run.checkpoints()]
+    for step in (1000, 2000):
+        run.save_checkpoint(model, step, {"wall_time_s": 1.0, "row": _row(step)})
+    run.save_checkpoint(model, 2500, {"wall_time_s": 1.0, "row": None, "stop": True})
+    assert names() == ["step_0000001000", "step_0000002000", "step_0000002500"]
+    assert run.latest_checkpoint().name == "step_0000002500"  # a resume starts there
+    run.save_checkpoint(model, 3000, {"wall_time_s": 1.0, "row": _row(3000)})
+    assert names() == ["step_0000002000", "step_0000003000"]
+
+
 def test_a_run_is_locked_by_its_process(run):
     run.acquire()
     other = RunDirectory.open(run.path)
