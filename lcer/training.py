@@ -315,6 +315,7 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         )
     finally:
         callback.close()
+        model.logger.close()  # its TensorBoard writer thread and event file
         env.close()
         for eval_env in eval_envs:
             eval_env.close()
