@@ -319,7 +319,17 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         env.close()
         for eval_env in eval_envs:
             eval_env.close()
+        _drop_compiled_functions()
     return TrainResult(run.path, run.read_progress(), resumed_from=resumed_from)
+
+
+def _drop_compiled_functions() -> None:
+    """Free JAX's compiled functions of the run. SBX's jitted updates are cached per network
+    object, so they serve no later run; kept, each run leaves ~500 memory maps behind, and a
+    process that trains about 130 runs (a notebook, the test suite) reaches Linux's
+    ``vm.max_map_count`` (65530) and segfaults inside XLA's compiler."""
+    if "jax" in sys.modules:
+        sys.modules["jax"].clear_caches()
 
 
 class StoppedAtCheckpoint(KeyboardInterrupt):

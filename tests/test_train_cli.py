@@ -344,3 +344,19 @@ def test_a_run_written_before_the_protocol_resumes_as_what_it_was(tmp_path, caps
     assert rows[0]["gradient_steps"] == 0  # still the old meaning: step 100 ends the warm-up
     assert rows[-1]["env_steps"] == 300  # not 400: the warm-up stays inside the steps
     assert run.progress_path.read_text().splitlines()[0] == ",".join(PROGRESS_COLUMNS)
+
+
+def _memory_maps() -> int:
+    with open("/proc/self/maps") as handle:
+        return sum(1 for _ in handle)
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux's /proc")
+def test_runs_in_one_process_leave_no_compiled_functions_behind(tmp_path):
+    """Each kept run cost ~500 memory maps (JAX's compiled updates); at about 130 runs a
+    process reached vm.max_map_count and XLA's compiler segfaulted (the test suite did)."""
+    _train(tmp_path, "sac", name="first")
+    before = _memory_maps()
+    for i in range(3):
+        _train(tmp_path, "sac", name=f"again{i}")
+    assert _memory_maps() - before < 100
