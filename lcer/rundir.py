@@ -228,10 +228,9 @@ class RunDirectory:
         for old in superseded + scheduled[:-KEEP_CHECKPOINTS]:
             shutil.rmtree(old, ignore_errors=True)
 
-    @staticmethod
-    def _is_stop(checkpoint: Path) -> bool:
+    def _is_stop(self, checkpoint: Path) -> bool:
         try:
-            state = json.loads((checkpoint / "state.json").read_text(encoding="utf-8"))
+            state = self.checkpoint_state(checkpoint)
         except (OSError, ValueError):  # damaged: rotated like a scheduled one
             return False
         return isinstance(state, dict) and state.get("stop") is True
