@@ -162,7 +162,7 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     print(f"run directory: {run.path}", flush=True)
     from lcer.buffers.finite import NonFiniteTransitionError
     from lcer.rundir import CheckpointWriteError
-    from lcer.training import DamagedRunError, StoppedAtCheckpoint
+    from lcer.training import DamagedRunError, stop_message
 
     try:
         result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
@@ -177,10 +177,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print(f"lcer train: error: {exc}", file=sys.stderr)
         return EXIT_FAILED
     except KeyboardInterrupt as exc:
-        step = exc.step if isinstance(exc, StoppedAtCheckpoint) else None
-        where = f"stopped at step {step}, checkpointed" if step is not None else "interrupted"
         print(
-            f"\nlcer train: {where}; continue with `lcer train --resume {run.path}`",
+            f"\nlcer train: {stop_message(exc)}; continue with `lcer train --resume {run.path}`",
             file=sys.stderr,
         )
         return EXIT_INTERRUPTED

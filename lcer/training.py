@@ -341,6 +341,15 @@ class StoppedAtCheckpoint(KeyboardInterrupt):
         self.step = step
 
 
+def stop_message(stop: KeyboardInterrupt) -> str:
+    """What a stopped run kept: its checkpoint of the step it was at, or its previous one."""
+    if not isinstance(stop, StoppedAtCheckpoint):
+        return "stopped before checkpointing its step; a resume starts from the last checkpoint"
+    if stop.step is None:
+        return "stopped in its warm-up, which a resume starts again"
+    return f"stopped at step {stop.step}, checkpointed"
+
+
 class DamagedRunError(ValueError):
     """A run has checkpoints, and none of them is intact."""
 

@@ -4,6 +4,7 @@ and the shipped thesis suites."""
 import fcntl
 import json
 import os
+import re
 import secrets
 import shutil
 import signal
@@ -147,12 +148,23 @@ def lock_is_free(run_dir: Path) -> bool:
 def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, stop):
     suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
     command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
+    stderr = (tmp_path / "stderr.txt").open("w")
     process = subprocess.Popen(
-        command, start_new_session=True, stdout=subprocess.DEVNULL, preexec_fn=default_sigint
+        command,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        preexec_fn=default_sigint,
     )
     # a liveness guard, not a speed test: beside two busy suites a 600-step run took 4 min
     deadline = time.monotonic() + 900
-    while not list(out.glob("*/state.json")):  # the first run has finished
+
+    def training() -> bool:  # the first run has finished, and the next one has its logger
+        finished = {p.parent for p in out.glob("*/state.json")}
+        started = {p.parent.parent for p in out.glob("*/tb/*events*")}
+        return bool(finished) and bool(started - finished)
+
+    while not training():
         assert time.monotonic() < deadline and process.poll() is None
         time.sleep(0.5)
     if stop == "Ctrl-C to the group":
@@ -160,6 +172,11 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, 
     else:  # kill PID: the suite must stop the worker it started, not leave it orphaned
         process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=120) == 130  # a loaded machine can take a while
+    stderr.close()
+    stopped = (tmp_path / "stderr.txt").read_text()
+    assert "Traceback" not in stopped  # the stopped worker says so in one line
+    assert re.search(r"lcer suite: InvertedPendulum-v5_\S+ stopped (at step|in its warm)", stopped)
+    assert "interrupted; rerun the same command" in stopped
     assert all(lock_is_free(run) for run in out.iterdir() if (run / ".lock").is_file())
     finished = {p.parent.name for p in out.glob("*/state.json")}
     assert 1 <= len(finished) < 4

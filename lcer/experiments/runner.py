@@ -11,6 +11,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import signal
+import sys
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -88,7 +89,12 @@ def _job_process(job: Job, out: str, share: list[int], conn: Connection) -> None
     reaches the whole process group; the suite stops its workers itself (SIGTERM), once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _pin(share)
-    conn.send(execute(job, out))
+    try:
+        conn.send(execute(job, out))
+    except KeyboardInterrupt as stop:  # a stop is expected: one line, not a traceback
+        from lcer.training import stop_message
+
+        print(f"lcer suite: {job.name} {stop_message(stop)}", file=sys.stderr, flush=True)
     conn.close()
 
 
