@@ -324,12 +324,31 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
 
 
 def _drop_compiled_functions() -> None:
-    """Free JAX's compiled functions of the run. SBX's jitted updates are cached per network
-    object, so they serve no later run; kept, each run leaves ~500 memory maps behind, and a
-    process that trains about 130 runs (a notebook, the test suite) reaches Linux's
-    ``vm.max_map_count`` (65530) and segfaults inside XLA's compiler."""
-    if "jax" in sys.modules:
+    """Free JAX's compiled functions once the process holds half of Linux's memory maps.
+
+    SBX caches its jitted updates per network object, so they serve no later run; kept, each
+    run leaves ~500 memory maps behind, and a process that trains about 130 runs (a notebook,
+    the test suite) reaches ``vm.max_map_count`` (65530) and segfaults inside XLA's compiler.
+    Freeing after every run also drops the small compiled functions that later runs share,
+    which made a file of tests 27% slower (measured: 482-490 s against 380-383 s), hence the
+    threshold.
+    """
+    if "jax" in sys.modules and memory_map_share() >= MAP_SHARE_BEFORE_FREEING:
         sys.modules["jax"].clear_caches()
+
+
+MAP_SHARE_BEFORE_FREEING = 0.5
+
+
+def memory_map_share() -> float:
+    """The share of ``vm.max_map_count`` this process holds; 0 where Linux's /proc is not."""
+    try:
+        limit = int(Path("/proc/sys/vm/max_map_count").read_text())
+        with open("/proc/self/maps", "rb") as maps:
+            count = sum(1 for _ in maps)
+    except (OSError, ValueError):
+        return 0.0
+    return count / max(limit, 1)
 
 
 class StoppedAtCheckpoint(KeyboardInterrupt):

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from conftest import default_sigint
 
+from lcer import training
 from lcer.cli import main
 from lcer.rundir import RunDirectory
 
@@ -352,11 +353,22 @@ def _memory_maps() -> int:
 
 
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux's /proc")
-def test_runs_in_one_process_leave_no_compiled_functions_behind(tmp_path):
+def test_runs_in_one_process_free_their_compiled_functions_near_the_map_limit(
+    tmp_path, monkeypatch
+):
     """Each kept run cost ~500 memory maps (JAX's compiled updates); at about 130 runs a
-    process reached vm.max_map_count and XLA's compiler segfaulted (the test suite did)."""
+    process reached vm.max_map_count and XLA's compiler segfaulted (the test suite did).
+    Far from the limit they are kept: later runs reuse the small shared ones."""
     _train(tmp_path, "sac", name="first")
     before = _memory_maps()
-    for i in range(3):
+    _train(tmp_path, "sac", name="kept")
+    kept = _memory_maps()
+    assert kept - before > 200
+    monkeypatch.setattr(training, "MAP_SHARE_BEFORE_FREEING", 0.0)  # as if near the limit
+    _train(tmp_path, "sac", name="freed")
+    freed = _memory_maps()
+    assert freed < kept - 200
+    for i in range(2):
         _train(tmp_path, "sac", name=f"again{i}")
-    assert _memory_maps() - before < 100
+    assert _memory_maps() - freed < 100
+    assert 0 < training.memory_map_share() < 1
