@@ -361,6 +361,9 @@ def test_runs_in_one_process_free_their_compiled_functions_near_the_map_limit(
     Far from the limit they are kept: later runs reuse the small shared ones."""
     _train(tmp_path, "sac", name="first")
     before = _memory_maps()
+    # room for a run's ~500 maps below the threshold, wherever the test process stands now
+    room = training.memory_map_share() + 0.05
+    monkeypatch.setattr(training, "MAP_SHARE_BEFORE_FREEING", room)
     _train(tmp_path, "sac", name="kept")
     kept = _memory_maps()
     assert kept - before > 200
