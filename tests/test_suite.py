@@ -414,6 +414,32 @@ def _fake_run(out: Path, name: str, walls: dict[int, float], checkpoint: int = 0
     return run
 
 
+def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsys):
+    """One suite per core keeps its runs in ``--out results/NAME/core1``; the parent's status
+    shows them there, and a run in both places counts where it got further."""
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    (out / "core1").mkdir(parents=True)
+    (out / "core1" / "suite.json").write_text("{}")
+    _fake_run(out / "core1", f"{env}_lcer-rm_s0", {100: 10.0, 200: 20.0}, checkpoint=200)
+    _fake_run(out, f"{env}_sac_s1", {100: 10.0}, checkpoint=100)  # started again on top
+    _fake_run(out / "core1", f"{env}_sac_s1", {100: 10.0, 200: 20.0, 300: 30.0})
+    RunDirectory(out / "core1" / f"{env}_sac_s1").mark_finished({"timesteps": 300})
+    statuses = {s.name: s for s in suite_status(suite, out=out)}
+    nested = statuses[f"{env}_lcer-rm_s0"]
+    assert (nested.state, nested.folder, nested.resume_step) == ("stopped", "core1", 200)
+    assert nested.remaining_s == pytest.approx(0.1 * 100)
+    assert (statuses[f"{env}_sac_s1"].state, statuses[f"{env}_sac_s1"].folder) == (
+        "finished",
+        "core1",
+    )
+    assert statuses[f"{env}_sac_s0"].state == "pending"
+    assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert f"core1/{env}_lcer-rm_s0" in printed
+    assert "4 runs: 1 finished, 1 stopped, 2 pending" in printed
+
+
 def test_suite_status_names_each_runs_state_and_the_time_still_to_come(tmp_path, capsys):
     suite, out = tiny_suite(tmp_path), tmp_path / "out"
     env = "InvertedPendulum-v5"

@@ -34,6 +34,12 @@ class RunStatus:
     wall_time_s: float = 0.0  # training wall time of the rows so far
     error: str = ""  # why the last attempt failed
     remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
+    folder: str = ""  # the suite folder below ``out`` that holds the run ("": ``out`` itself)
+
+    @property
+    def path(self) -> str:
+        """The run directory relative to the suite's ``out``."""
+        return f"{self.folder}/{self.name}" if self.folder else self.name
 
 
 def job_budget(job: Job) -> int:
@@ -44,12 +50,37 @@ def job_budget(job: Job) -> int:
     raise TypeError(f"unknown job type {type(job).__name__}")
 
 
-def run_status(job: Job, out: str | Path) -> RunStatus:
-    """The state of ``job``'s directory under ``out``, without a time estimate."""
-    run = RunDirectory(Path(out) / job.name)
-    status = RunStatus(job.name, job.env, job.agent, job_budget(job), state="pending")
-    if not run.path.is_dir():
-        return status
+def suite_folders(out: str | Path) -> list[Path]:
+    """``out`` and each folder below it that holds a suite of its own (its ``suite.json``):
+    where one suite per core (``--out results/NAME/core1``) keeps its runs."""
+    from lcer.experiments.suite import SUITE_FILE
+
+    out = Path(out)
+    nested = sorted(
+        path.parent
+        for path in out.rglob(SUITE_FILE)
+        if path.parent != out and "checkpoints" not in path.relative_to(out).parts
+    )
+    return [out, *nested]
+
+
+def run_status(job: Job, out: str | Path, folders: list[Path] | None = None) -> RunStatus:
+    """The state of ``job``'s directory under ``out`` (or under one of ``folders``, the suite
+    folders below it: the run that got furthest), without a time estimate."""
+    found = [
+        _status_in(job, folder, Path(out))
+        for folder in folders or [Path(out)]
+        if (folder / job.name).is_dir()
+    ]
+    if not found:
+        return RunStatus(job.name, job.env, job.agent, job_budget(job), state="pending")
+    return max(found, key=lambda s: (s.state == "finished", max(s.last_step, s.resume_step)))
+
+
+def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
+    run = RunDirectory(folder / job.name)
+    where = "" if folder == out else str(folder.relative_to(out))
+    status = RunStatus(job.name, job.env, job.agent, job_budget(job), "pending", folder=where)
     rows = _progress_rows(run)
     last = rows[-1] if rows else {}
     wall = float(last.get("wall_time_s", 0.0))  # empty in rows of older lcer versions
@@ -90,10 +121,12 @@ def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
 
     The rate is the run's own (its wall time over its steps so far), or for a run not begun the
     pooled rate of the folder's runs of the same env and agent; a run still without one has
-    ``remaining_s = None``. A running run goes on from its last step, a stopped or failed one
+    ``remaining_s = None``. A run kept in a suite folder below ``out`` (one suite per core) is
+    found there. A running run goes on from its last step, a stopped or failed one
     from its newest checkpoint. Rates measured beside other work are slower than a quiet core's,
     so the estimate errs long."""
-    statuses = [run_status(job, out) for job in jobs]
+    folders = suite_folders(out)
+    statuses = [run_status(job, out, folders) for job in jobs]
     pooled: dict[tuple[str, str], list[float]] = {}
     for status in statuses:
         if status.last_step > 0 and status.wall_time_s > 0:
@@ -116,7 +149,7 @@ def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
 
 def format_status(statuses: list[RunStatus]) -> str:
     """One line per run and a summary line: counts per state and the time still to come."""
-    width = max((len(status.name) for status in statuses), default=0)
+    width = max((len(status.path) for status in statuses), default=0)
     lines = []
     for status in statuses:
         where = f"{status.last_step}/{status.steps}"
@@ -134,7 +167,7 @@ def format_status(statuses: list[RunStatus]) -> str:
             )
         if status.error:
             notes.append(f"error: {status.error}")
-        lines.append(f"  {status.state:8s} {status.name:{width}s} {where:>13s}  {'; '.join(notes)}")
+        lines.append(f"  {status.state:8s} {status.path:{width}s} {where:>13s}  {'; '.join(notes)}")
     counts = {state: sum(s.state == state for s in statuses) for state in STATES}
     summary = ", ".join(f"{n} {state}" for state, n in counts.items() if n)
     open_runs = [s for s in statuses if s.state != "finished"]
