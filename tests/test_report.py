@@ -146,6 +146,29 @@ def test_a_cell_with_fewer_seeds_says_how_many(tmp_path):
     assert "| lcer-rm | 401 | 767 | 300 | 3 | 903 |" in text
 
 
+def test_a_second_copy_of_a_run_in_a_subfolder_is_not_a_second_seed(tmp_path):
+    """A suite run again in a parent folder after one suite per core could leave a run twice;
+    the report keeps the copy that got further and names the other."""
+    write_runs(tmp_path / "one")
+    RunDirectory(tmp_path / "one" / "InvertedPendulum-v5_lcer-rm_s1").mark_finished(
+        {"timesteps": 5000}
+    )
+    assert main(["report", str(tmp_path / "one"), "--out", str(tmp_path / "alone")]) == 0
+    write_runs(tmp_path / "two")
+    original = tmp_path / "two" / "InvertedPendulum-v5_lcer-rm_s1"
+    copy = tmp_path / "two" / "core1" / original.name
+    shutil.copytree(original, copy)
+    (copy / "progress.csv").unlink()
+    for step in (1000, 2000, 3000, 4000, 5000):  # unfinished, with other values
+        RunDirectory(copy).append_progress({"timesteps": step, "eval_mean": 5000.0})
+    RunDirectory(original).mark_finished({"timesteps": 5000})
+    with pytest.warns(UserWarning, match=r"core1/InvertedPendulum-v5_lcer-rm_s1 is another copy"):
+        assert main(["report", str(tmp_path / "two"), "--out", str(tmp_path / "both")]) == 0
+    alone = (tmp_path / "alone" / "tables.md").read_text()
+    assert (tmp_path / "both" / "tables.md").read_text() == alone
+    assert "| lcer-rm | " in alone
+
+
 def test_a_run_under_another_learner_is_reported_under_its_label(tmp_path):
     path = tmp_path / "Hopper-v5_crossq+lcer-rm_s0"
     path.mkdir()

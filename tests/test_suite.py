@@ -414,6 +414,25 @@ def _fake_run(out: Path, name: str, walls: dict[int, float], checkpoint: int = 0
     return run
 
 
+def test_a_suite_leaves_the_runs_of_a_suite_folder_below_it_where_they_are(tmp_path):
+    """After one suite per core (``--out OUT/core1``), the whole suite in ``OUT`` reuses the
+    finished runs of ``core1`` and does not start a second copy of its unfinished ones."""
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    run_suite(suite, out=out / "core1", workers=1, agents=["sac"], seeds=[0])
+    _fake_run(out / "core1", f"{env}_lcer-rm_s0", {100: 10.0}, checkpoint=100)
+    before = stamps(out / "core1")
+    lines: list[str] = []
+    outcomes = run_suite(suite, out=out, workers=1, seeds=[0], log=lines.append)
+    by_name = {o.job.name: o for o in outcomes}
+    reused = by_name[f"{env}_sac_s0"]
+    assert reused.skipped and [r["timesteps"] for r in reused.rows] == [100, 200, 300]
+    assert stamps(out / "core1") == before  # read, not trained again
+    assert f"{env}_lcer-rm_s0" not in by_name
+    assert any(f"left   core1/{env}_lcer-rm_s0" in line for line in lines), lines
+    assert not (out / f"{env}_sac_s0").exists() and not (out / f"{env}_lcer-rm_s0").exists()
+
+
 def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsys):
     """One suite per core keeps its runs in ``--out results/NAME/core1``; the parent's status
     shows them there, and a run in both places counts where it got further."""

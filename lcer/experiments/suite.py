@@ -410,10 +410,11 @@ def _run_suite_in(
         last = outcome.rows[-1] if outcome.rows else {}
         say(f"  {state:6s} {outcome.job.name} (last step {int(last.get('timesteps', 0))})")
 
+    kept, jobs = _runs_kept_below(out, jobs, say, done)
     if backend == "ray":
         from lcer.experiments.ray_backend import run_jobs_ray
 
-        return run_jobs_ray(
+        return kept + run_jobs_ray(
             jobs,
             out,
             address=address,
@@ -421,4 +422,32 @@ def _run_suite_in(
             gpus_per_run=gpus_per_run,
             on_done=done,
         )
-    return run_jobs(jobs, out, workers=workers, on_done=done)
+    return kept + run_jobs(jobs, out, workers=workers, on_done=done)
+
+
+def _runs_kept_below(
+    out: Path, jobs: list[Job], say: Any, done: Any
+) -> tuple[list[Any], list[Job]]:
+    """Runs that a suite folder below ``out`` holds (one suite per core: ``--out OUT/core1``)
+    belong to that folder's suite: a finished one is reused from there, an unfinished one is
+    left to it (its own command continues it), and neither is started again in ``out``. The
+    outcomes of the reused runs, and the jobs still to run here."""
+    from lcer.experiments.runner import Outcome
+    from lcer.experiments.status import suite_folders
+
+    nested = suite_folders(out)[1:]
+    kept, here = [], []
+    for job in jobs:
+        folder = next((f for f in nested if (f / job.name).is_dir()), None)
+        if folder is None or (out / job.name).is_dir():
+            here.append(job)
+        elif job.is_finished(folder):
+            outcome = Outcome(job, job.run(str(folder)), skipped=True)  # reads rows only
+            kept.append(outcome)
+            done(outcome)
+        else:
+            say(
+                f"  left   {folder.relative_to(out)}/{job.name}: unfinished there; continue it "
+                f"with its own suite (--out {folder})"
+            )
+    return kept, here

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,4 +84,34 @@ def collect_runs(folder: str | Path, exclude: Path | None = None) -> list[RunRec
             record.stopped_at = int(state["timesteps"])
         if rows or record.budget_s is not None:  # over budget before its first checkpoint
             records.append(record)
-    return records
+    return one_record_per_run(records)
+
+
+def one_record_per_run(records: list[RunRecord]) -> list[RunRecord]:
+    """One record per (kind, env, agent, seed): the run directory that got furthest. Two
+    copies of a run (a suite run again in a parent folder after one suite per core) would
+    otherwise count as two seeds; each dropped copy is named in a warning."""
+    best: dict[tuple[str, str, str, int], RunRecord] = {}
+    for record in records:
+        key = (record.kind, record.env, record.agent, record.seed)
+        if key in best:
+            kept, dropped = sorted((best[key], record), key=_reach, reverse=True)
+            warnings.warn(
+                f"{dropped.path} is another copy of {kept.path} "
+                f"({record.env} {record.agent} seed {record.seed}); the report uses the "
+                "copy that got further",
+                stacklevel=3,
+            )
+            best[key] = kept
+        else:
+            best[key] = record
+    return [
+        record
+        for record in records
+        if best[(record.kind, record.env, record.agent, record.seed)] is record
+    ]
+
+
+def _reach(record: RunRecord) -> tuple[bool, float]:
+    finished = RunDirectory(record.path).finished_state() is not None
+    return finished, float(record.rows[-1]["timesteps"]) if record.rows else 0.0
