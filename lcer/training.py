@@ -340,15 +340,19 @@ def _drop_compiled_functions() -> None:
 MAP_SHARE_BEFORE_FREEING = 0.5
 
 
+def memory_maps() -> int:
+    """The memory maps this process holds (Linux's /proc; raises OSError elsewhere)."""
+    with open("/proc/self/maps", "rb") as maps:
+        return sum(1 for _ in maps)
+
+
 def memory_map_share() -> float:
     """The share of ``vm.max_map_count`` this process holds; 0 where Linux's /proc is not."""
     try:
         limit = int(Path("/proc/sys/vm/max_map_count").read_text())
-        with open("/proc/self/maps", "rb") as maps:
-            count = sum(1 for _ in maps)
+        return memory_maps() / max(limit, 1)
     except (OSError, ValueError):
         return 0.0
-    return count / max(limit, 1)
 
 
 class StoppedAtCheckpoint(KeyboardInterrupt):

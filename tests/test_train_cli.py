@@ -347,11 +347,6 @@ def test_a_run_written_before_the_protocol_resumes_as_what_it_was(tmp_path, caps
     assert run.progress_path.read_text().splitlines()[0] == ",".join(PROGRESS_COLUMNS)
 
 
-def _memory_maps() -> int:
-    with open("/proc/self/maps") as handle:
-        return sum(1 for _ in handle)
-
-
 @pytest.mark.skipif(not os.path.exists("/proc/self/maps"), reason="Linux's /proc")
 def test_runs_in_one_process_free_their_compiled_functions_near_the_map_limit(
     tmp_path, monkeypatch
@@ -360,18 +355,18 @@ def test_runs_in_one_process_free_their_compiled_functions_near_the_map_limit(
     process reached vm.max_map_count and XLA's compiler segfaulted (the test suite did).
     Far from the limit they are kept: later runs reuse the small shared ones."""
     _train(tmp_path, "sac", name="first")
-    before = _memory_maps()
+    before = training.memory_maps()
     # room for a run's ~500 maps below the threshold, wherever the test process stands now
     room = training.memory_map_share() + 0.05
     monkeypatch.setattr(training, "MAP_SHARE_BEFORE_FREEING", room)
     _train(tmp_path, "sac", name="kept")
-    kept = _memory_maps()
+    kept = training.memory_maps()
     assert kept - before > 200
     monkeypatch.setattr(training, "MAP_SHARE_BEFORE_FREEING", 0.0)  # as if near the limit
     _train(tmp_path, "sac", name="freed")
-    freed = _memory_maps()
+    freed = training.memory_maps()
     assert freed < kept - 200
     for i in range(2):
         _train(tmp_path, "sac", name=f"again{i}")
-    assert _memory_maps() - freed < 100
+    assert training.memory_maps() - freed < 100
     assert 0 < training.memory_map_share() < 1

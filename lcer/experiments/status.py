@@ -64,14 +64,15 @@ def suite_folders(out: str | Path) -> list[Path]:
     return [out, *nested]
 
 
+def holders(job: Job, folders: list[Path]) -> list[Path]:
+    """The ones of ``folders`` (``suite_folders``' order) that hold ``job``'s run directory."""
+    return [folder for folder in folders if (folder / job.name).is_dir()]
+
+
 def run_status(job: Job, out: str | Path, folders: list[Path] | None = None) -> RunStatus:
     """The state of ``job``'s directory under ``out`` (or under one of ``folders``, the suite
     folders below it: the run that got furthest), without a time estimate."""
-    found = [
-        _status_in(job, folder, Path(out))
-        for folder in folders or [Path(out)]
-        if (folder / job.name).is_dir()
-    ]
+    found = [_status_in(job, folder, Path(out)) for folder in holders(job, folders or [Path(out)])]
     if not found:
         return RunStatus(job.name, job.env, job.agent, job_budget(job), state="pending")
     return max(found, key=lambda s: (s.state == "finished", max(s.last_step, s.resume_step)))

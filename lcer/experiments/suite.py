@@ -433,13 +433,14 @@ def _runs_kept_below(
     left to it (its own command continues it), and neither is started again in ``out``. The
     outcomes of the reused runs, and the jobs still to run here."""
     from lcer.experiments.runner import Outcome
-    from lcer.experiments.status import suite_folders
+    from lcer.experiments.status import holders, suite_folders
 
-    nested = suite_folders(out)[1:]
+    folders = suite_folders(out)  # ``out`` first
     kept, here = [], []
     for job in jobs:
-        folder = next((f for f in nested if (f / job.name).is_dir()), None)
-        if folder is None or (out / job.name).is_dir():
+        found = holders(job, folders)
+        folder = found[0] if found else out
+        if folder == out:
             here.append(job)
         elif job.is_finished(folder):
             outcome = Outcome(job, job.run(str(folder)), skipped=True)  # reads rows only

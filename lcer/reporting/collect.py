@@ -93,23 +93,21 @@ def one_record_per_run(records: list[RunRecord]) -> list[RunRecord]:
     otherwise count as two seeds; each dropped copy is named in a warning."""
     best: dict[tuple[str, str, str, int], RunRecord] = {}
     for record in records:
-        key = (record.kind, record.env, record.agent, record.seed)
-        if key in best:
-            kept, dropped = sorted((best[key], record), key=_reach, reverse=True)
+        other = best.setdefault(_run_key(record), record)
+        if other is not record:
+            kept, dropped = sorted((other, record), key=_reach, reverse=True)
             warnings.warn(
                 f"{dropped.path} is another copy of {kept.path} "
                 f"({record.env} {record.agent} seed {record.seed}); the report uses the "
                 "copy that got further",
                 stacklevel=3,
             )
-            best[key] = kept
-        else:
-            best[key] = record
-    return [
-        record
-        for record in records
-        if best[(record.kind, record.env, record.agent, record.seed)] is record
-    ]
+            best[_run_key(record)] = kept
+    return [record for record in records if best[_run_key(record)] is record]
+
+
+def _run_key(record: RunRecord) -> tuple[str, str, str, int]:
+    return record.kind, record.env, record.agent, record.seed
 
 
 def _reach(record: RunRecord) -> tuple[bool, float]:
