@@ -11,6 +11,7 @@ import sys
 from typing import Any, NoReturn
 
 from lcer.config import add_config_arguments, overrides_from_args
+from lcer.rundir import SAFETY_CHECKPOINT_MINUTES
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
@@ -36,6 +37,15 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--name", help="run folder name (default: ENV_AGENT_sSEED)")
     parser.add_argument("--config", metavar="FILE.toml", help="flat TOML of settings")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument(
+        "--checkpoint-minutes",
+        type=float,
+        default=SAFETY_CHECKPOINT_MINUTES,
+        metavar="M",
+        help="also checkpoint the current step after M minutes of wall time since the last "
+        "checkpoint, so that a kill without warning loses at most M minutes "
+        f"(0: scheduled checkpoints only; default {SAFETY_CHECKPOINT_MINUTES:g})",
+    )
     add_config_arguments(parser, skip=("env", "agent"))
 
 
@@ -140,6 +150,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from lcer.training import open_run, prepare_run, run_training
 
     overrides = overrides_from_args(args, skip=("env", "agent"))
+    if not args.checkpoint_minutes >= 0:  # also NaN
+        parser.error(f"--checkpoint-minutes must be >= 0, got {args.checkpoint_minutes!r}")
     try:
         if args.resume:
             if args.env or args.agent or args.config or overrides:
@@ -165,7 +177,13 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from lcer.training import DamagedRunError, stop_message
 
     try:
-        result = run_training(config, run, progress=not args.no_progress, resume=bool(args.resume))
+        result = run_training(
+            config,
+            run,
+            progress=not args.no_progress,
+            resume=bool(args.resume),
+            checkpoint_minutes=args.checkpoint_minutes,
+        )
     except NonFiniteTransitionError as exc:
         print(
             f"lcer train: error: {exc}. The run stopped; its checkpoints are intact "

@@ -48,6 +48,9 @@ PROGRESS_COLUMNS = [
     "eval_length",
     "eval_success_rate",
 ]
+# the default wall-time safety net between scheduled checkpoints (training.run_training): a
+# UTD-20 run on one core spends 12-27 min per 5k-step interval on Walker2d and Ant
+SAFETY_CHECKPOINT_MINUTES = 10.0
 KEEP_CHECKPOINTS = 2
 VEC_NORMALIZE = "vecnormalize.pkl"
 
@@ -218,9 +221,10 @@ class RunDirectory:
         return final
 
     def _rotate(self) -> None:
-        """Keep the newest ``KEEP_CHECKPOINTS`` scheduled checkpoints, and a stop's checkpoint
-        (``"stop": true`` in its state: where a SIGTERM found the run) only while it is the
-        newest, so that a stop never pushes out the scheduled steps that analyses read."""
+        """Keep the newest ``KEEP_CHECKPOINTS`` scheduled checkpoints, and an unscheduled one
+        (``"stop": true`` in its state: where a SIGTERM found the run, or the wall-time safety
+        net) only while it is the newest, so that it never pushes out the scheduled steps that
+        analyses read."""
         checkpoints = self.checkpoints()
         stops = [c for c in checkpoints if self._is_stop(c)]
         superseded = [c for c in stops if c != checkpoints[-1]]

@@ -24,7 +24,7 @@ from lcer.evaluation import episode_seeds, evaluate
 from lcer.exact_resume import RESUME_STATE, EpisodeRecorder, capture, restore
 from lcer.learners import LEARNERS
 from lcer.registry import load
-from lcer.rundir import VEC_NORMALIZE, RunDirectory
+from lcer.rundir import SAFETY_CHECKPOINT_MINUTES, VEC_NORMALIZE, RunDirectory
 from lcer.signals import StopRequest, stop_at_a_safe_point
 from lcer.termination import never_terminates, termination_fn_for
 
@@ -249,19 +249,33 @@ def entropy_arguments(config: RunConfig) -> dict[str, Any]:
 
 # --------------------------------------------------------------------------- the run
 def run_training(
-    config: RunConfig, run: RunDirectory, *, progress: bool = True, resume: bool = False
+    config: RunConfig,
+    run: RunDirectory,
+    *,
+    progress: bool = True,
+    resume: bool = False,
+    checkpoint_minutes: float = SAFETY_CHECKPOINT_MINUTES,
 ) -> TrainResult:
-    """Train (or, with ``resume``, continue) the run in ``run``; see :func:`train`."""
+    """Train (or, with ``resume``, continue) the run in ``run``; see :func:`train`.
+
+    ``checkpoint_minutes``: besides the scheduled checkpoints, checkpoint the step the run is
+    at once this much wall time has passed since the last one (0: never), so that a process
+    killed without warning (SIGKILL, a machine taken away) loses at most that much work. Such
+    a checkpoint is rotated out like a stop's, and the run resumes from it bit for bit."""
+    if not checkpoint_minutes >= 0:  # also NaN
+        raise ValueError(f"checkpoint_minutes must be >= 0, got {checkpoint_minutes!r}")
     run.acquire()
     try:
         if resume and run.finished_state() is not None:
             return TrainResult(run.path, run.read_progress(), already_finished=True)
-        return _train_in(config, run, progress=progress, resume=resume)
+        return _train_in(config, run, progress=progress, resume=resume, minutes=checkpoint_minutes)
     finally:
         run.release()
 
 
-def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: bool) -> TrainResult:
+def _train_in(
+    config: RunConfig, run: RunDirectory, *, progress: bool, resume: bool, minutes: float
+) -> TrainResult:
     from stable_baselines3.common.logger import configure
 
     algorithm = agent_class(config)
@@ -286,7 +300,9 @@ def _train_in(config: RunConfig, run: RunDirectory, *, progress: bool, resume: b
         model = build_model(config, env)
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     stop = StopRequest()
-    callback = RunCallback(config, run, eval_envs, wall_offset, progress, stop, resumed_from)
+    callback = RunCallback(
+        config, run, eval_envs, wall_offset, progress, stop, resumed_from, 60.0 * minutes
+    )
     callbacks: Any = callback
     extra = config.agent_spec.method.callback
     if extra is not None:  # MBPO's model fits and rollouts
@@ -474,7 +490,8 @@ class RunCallback(BaseCallback):
     The evaluation runs where the step's callback is (after the env step, before the step is
     stored and trained on). Its checkpoint waits for the next rollout's start: only there has
     SB3 stored the transition and made the gradient steps, so that a resume continues with
-    the next env step exactly. A stop request (SIGTERM, Ctrl-C) checkpoints there too."""
+    the next env step exactly. A stop request (SIGTERM, Ctrl-C) checkpoints there too, and so
+    does ``checkpoint_seconds`` of wall time since the last checkpoint."""
 
     model: OffPolicyAlgorithm
 
@@ -487,11 +504,14 @@ class RunCallback(BaseCallback):
         progress: bool,
         stop: StopRequest | None = None,
         resumed_from: int | None = None,
+        checkpoint_seconds: float = 0.0,
     ) -> None:
         super().__init__()
         self.config, self.run, self.eval_envs = config, run, eval_envs
         self.stop = stop or StopRequest()
         self._saved_step = resumed_from  # the step of the newest checkpoint on disk
+        self.checkpoint_seconds = checkpoint_seconds  # 0: scheduled checkpoints only
+        self._saved_at = time.perf_counter()
         self._checkpoint_due = False
         self._unwritten_rows: list[dict[str, Any]] = []  # rows wait for their checkpoint
         self.wall_offset = wall_offset
@@ -528,7 +548,7 @@ class RunCallback(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
-        if self._checkpoint_due or self.stop.requested:
+        if self._checkpoint_due or self.stop.requested or self._checkpoint_overdue():
             self._checkpoint()
         if self.stop.requested:
             raise StoppedAtCheckpoint(self._saved_step)
@@ -536,6 +556,12 @@ class RunCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self._checkpoint_due:
             self._checkpoint()
+
+    def _checkpoint_overdue(self) -> bool:
+        """The wall-time safety net: due once ``checkpoint_seconds`` passed since the last."""
+        if self.checkpoint_seconds <= 0 or self.num_timesteps <= self.config.warmup_offset:
+            return False
+        return time.perf_counter() - self._saved_at >= self.checkpoint_seconds
 
     def _checkpoint(self) -> None:
         """Checkpoint the current step (once), then write the rows that waited for it: a row
@@ -546,10 +572,11 @@ class RunCallback(BaseCallback):
                 "wall_time_s": round(self.wall_time(), 3),
                 "env_steps": int(self.num_timesteps),
                 "row": self._unwritten_rows[-1] if self._unwritten_rows else None,
-                "stop": not self._checkpoint_due,  # a stop's own: rotated out once superseded
+                # unscheduled (a stop's, or the wall-time net's): rotated out once superseded
+                "stop": not self._checkpoint_due,
             }
             self.run.save_checkpoint(self.model, step, state, {RESUME_STATE: capture(self.model)})
-            self._saved_step = step
+            self._saved_step, self._saved_at = step, time.perf_counter()
         for row in self._unwritten_rows:
             self.run.append_progress(row)
         self._unwritten_rows, self._checkpoint_due = [], False

@@ -146,3 +146,47 @@ def test_a_checkpoint_without_its_episode_resumes_with_a_new_one(
         f"({why}"
     )
     assert [r["timesteps"] for r in run.read_progress()] == [100, 200, 300]
+
+
+class _Killed(Exception):
+    """What SIGKILL leaves behind, in-process: no stop request, no checkpoint of its own."""
+
+
+def test_wall_time_checkpoints_change_nothing_and_a_kill_loses_only_what_came_after(
+    tmp_path, monkeypatch, capsys
+):
+    """``--checkpoint-minutes``: checkpoints between the scheduled ones (here at every env
+    step), rotated out like a stop's; a run killed without warning resumes from the newest
+    one, and the run ends as the uninterrupted one does."""
+    common = [*TINY, "--seed", "3"]
+    assert main([*_args(tmp_path, "sac", "straight"), *common, "--checkpoint-minutes", "0"]) == 0
+    straight = RunDirectory(tmp_path / "straight")
+    saved: list[int] = []
+    original_save, original_step = RunDirectory.save_checkpoint, RunCallback._on_step
+
+    def save_checkpoint(self, model, timesteps, state, extras=None):
+        saved.append(timesteps)
+        return original_save(self, model, timesteps, state, extras)
+
+    def on_step(self):
+        if self.num_timesteps - self.config.warmup_offset == 130:
+            raise _Killed
+        return original_step(self)
+
+    every_step = ["--checkpoint-minutes", "1e-9"]
+    with monkeypatch.context() as patch:
+        patch.setattr(RunDirectory, "save_checkpoint", save_checkpoint)
+        patch.setattr(RunCallback, "_on_step", on_step)
+        with pytest.raises(_Killed):
+            main([*_args(tmp_path, "sac", "killed"), *common, *every_step])
+    killed = RunDirectory(tmp_path / "killed")
+    assert saved == list(range(1, 130))  # one per env step after the warm-up
+    assert [c.name for c in killed.checkpoints()] == [f"step_{s:010d}" for s in (100, 129)]
+    assert [r["timesteps"] for r in killed.read_progress()] == [100]
+
+    capsys.readouterr()
+    assert main(["train", "--resume", str(killed.path), "--no-progress"]) == 0
+    assert "resumed from the checkpoint at step 129" in capsys.readouterr().out
+    assert _untimed(killed.read_progress()) == _untimed(straight.read_progress())
+    assert [c.name for c in killed.checkpoints()] == [c.name for c in straight.checkpoints()]
+    assert np.array_equal(_actions(killed), _actions(straight))
