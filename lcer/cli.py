@@ -94,7 +94,8 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         command.add_argument(
             "--envs",
             type=_name_list,
-            help="only these of the suite's env ids, comma-separated (e.g. Walker2d-v5)",
+            help="only these of the suite's env ids, comma-separated, run in this order "
+            "(e.g. Walker2d-v5,AntTruncated-v5)",
         )
         command.add_argument(
             "--agents",
@@ -102,7 +103,9 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
             help="only these of the suite's agents, comma-separated (e.g. sac-utd20,lcer-rm)",
         )
         command.add_argument(
-            "--seeds", type=_seed_list, help="only these of the suite's seeds, e.g. 1,2"
+            "--seeds",
+            type=_seed_list,
+            help="only these of the suite's seeds, in this order, e.g. 2,1",
         )
     run.add_argument("--workers", type=int, help="local processes (default: one per core)")
     run.add_argument("--backend", choices=("local", "ray"), default="local")

@@ -113,7 +113,18 @@ def test_an_env_filter_picks_that_envs_runs_and_names_an_unknown_env(tmp_path, c
     walker = suite.select("first", ["sac-utd20"], [0], ["Walker2d-v5"])
     assert [job.name for job in walker] == ["Walker2d-v5_sac-utd20_s0"]
     both = suite.select("first", ["sac-utd20"], [0])
-    assert sorted(job.env for job in both) == ["AntTruncated-v5", "Walker2d-v5"]
+    assert [job.env for job in both] == ["AntTruncated-v5", "Walker2d-v5"]  # the file's order
+    asked = suite.select(
+        "first", ["sac-utd20", "lcer-rm"], [1, 0], ["Walker2d-v5", "AntTruncated-v5"]
+    )
+    assert [job.name for job in asked] == [  # seeds and envs as asked (both UTD 20: alike)
+        f"{env}_{agent}_s{seed}"
+        for seed in (1, 0)
+        for env in ("Walker2d-v5", "AntTruncated-v5")
+        for agent in ("sac-utd20", "lcer-rm")
+    ]
+    cheap_last = suite.select("first", None, [0], ["Walker2d-v5", "AntTruncated-v5"])
+    assert [job.name for job in cheap_last][-2:] == ["Walker2d-v5_sac_s0", "AntTruncated-v5_sac_s0"]
     with pytest.raises(ValueError, match="has no env Walker2d-v4; it has AntTruncated-v5, Wal"):
         suite.select("first", None, None, ["Walker2d-v4"])
     out = tmp_path / "out"

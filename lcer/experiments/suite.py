@@ -91,9 +91,12 @@ class Suite:
         seeds: list[int] | None,
         envs: list[str] | None = None,
     ) -> list[Job]:
-        """The jobs of ``scale`` whose env, agent and seed were asked for (``None``: all), in
-        the suite's order; a name or seed the suite does not have is an error that lists its
-        own."""
+        """The jobs of ``scale`` whose env, agent and seed were asked for (``None``: all); a
+        name or seed the suite does not have is an error that lists its own.
+
+        They come in the suite's order (seed by seed, slowest agents first), except that
+        asked seeds and envs come in the order asked: ``--envs Walker2d-v5,AntTruncated-v5``
+        trains Walker2d first, where the suite file lists AntTruncated first."""
         jobs = self.jobs(scale)
         known_agents = self.scale(scale).get("agents", self.agents)
         for asked, known, what in (
@@ -107,13 +110,22 @@ class Suite:
                     f"suite {self.name!r} ({scale}) has no {what} "
                     f"{', '.join(map(str, missing))}; it has {', '.join(map(str, known))}"
                 )
-        return [
+        chosen = [
             job
             for job in jobs
             if (envs is None or job.env in envs)
             and (agents is None or job.agent in agents)
             and (seeds is None or job.seed in seeds)
         ]
+        seed_order, env_order = seeds or self.seeds, envs or self.envs
+        chosen.sort(
+            key=lambda job: (
+                seed_order.index(job.seed),
+                _cost_rank(job.agent),
+                env_order.index(job.env),
+            )
+        )
+        return chosen
 
     def check(self, scale: str) -> None:
         """Resolve every run's configuration now, so a bad suite fails before any run."""
