@@ -49,7 +49,8 @@ PROGRESS_COLUMNS = [
     "eval_success_rate",
 ]
 # the default wall-time safety net between scheduled checkpoints (training.run_training): a
-# UTD-20 run on one core spends 12-27 min per 5k-step interval on Walker2d and Ant
+# UTD-20 Walker2d or Ant run spends about 12 min per 5k-step interval alone on a core, 27 beside
+# other work
 SAFETY_CHECKPOINT_MINUTES = 10.0
 KEEP_CHECKPOINTS = 2
 VEC_NORMALIZE = "vecnormalize.pkl"
