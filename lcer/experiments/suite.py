@@ -79,10 +79,7 @@ class Suite:
                                 env, agent, seed, {**settings, "steps": steps}, tuple(checkpoints)
                             )
                         )
-        # seed by seed (a half-finished suite has whole tables for its first seeds), and
-        # within a seed the slowest agents first, so that the pool's cores end together
-        jobs.sort(key=lambda job: (self.seeds.index(job.seed), _cost_rank(job.agent)))
-        return jobs
+        return _in_run_order(jobs, self.seeds, self.envs)
 
     def select(
         self,
@@ -117,15 +114,7 @@ class Suite:
             and (agents is None or job.agent in agents)
             and (seeds is None or job.seed in seeds)
         ]
-        seed_order, env_order = seeds or self.seeds, envs or self.envs
-        chosen.sort(
-            key=lambda job: (
-                seed_order.index(job.seed),
-                _cost_rank(job.agent),
-                env_order.index(job.env),
-            )
-        )
-        return chosen
+        return _in_run_order(chosen, seeds or self.seeds, envs or self.envs)
 
     def check(self, scale: str) -> None:
         """Resolve every run's configuration now, so a bad suite fails before any run."""
@@ -153,6 +142,15 @@ class Suite:
             },
             indent=2,
         )
+
+
+def _in_run_order(jobs: list[Job], seeds: list[int], envs: list[str]) -> list[Job]:
+    """Seed by seed (a half-finished suite has whole tables for its first seeds), within a
+    seed the slowest agents first (the pool's cores end together), then env by env; ties
+    keep the suite file's agent order."""
+    return sorted(
+        jobs, key=lambda job: (seeds.index(job.seed), _cost_rank(job.agent), envs.index(job.env))
+    )
 
 
 def _cost_rank(agent: str) -> int:
