@@ -79,9 +79,10 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         "restore",
         help="put a report's archived runs back into a results folder",
         description="`lcer report` keeps each finished run's config, progress rows and state "
-        "in REPORT/runs/. This copies them into --out (a new machine's results folder), so "
-        "`lcer suite run` reuses those runs instead of training them again. Runs --out "
-        "already holds are left as they are.",
+        "in REPORT/runs/ (and, with --carry-checkpoints, each unfinished run's newest "
+        "checkpoint). This copies them into --out (a new machine's results folder), so "
+        "`lcer suite run` reuses the finished runs instead of training them again and "
+        "resumes the carried ones. Runs --out already holds are left as they are.",
     )
     restore.add_argument("report", metavar="REPORT", help="a report folder (or its runs/)")
     restore.add_argument("--out", required=True, help="the results folder to fill")
@@ -134,6 +135,13 @@ def _report_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("report", help="tables and figures from run directories")
     parser.add_argument("dir", metavar="DIR", help="folder of run directories (a suite's --out)")
     parser.add_argument("--out", help="report folder (default: DIR/report)")
+    parser.add_argument(
+        "--carry-checkpoints",
+        action="store_true",
+        help="also keep each unfinished run's newest checkpoint in REPORT/runs/ (10-30 MB "
+        "for a 75k-step run), so that after `lcer suite restore` on a new machine "
+        "`lcer suite run` resumes it bit for bit",
+    )
 
 
 def build_parser() -> OneLineParser:
@@ -245,11 +253,17 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print("\n".join(builtin_suites()))
         return 0
     if args.suite_command == "restore":
-        from lcer.reporting.archive import restore_runs
+        from lcer.reporting.archive import CHECKPOINTS, restore_runs
 
         restored, kept = restore_runs(args.report, args.out)
+        resumable = [run for run in restored if (run / CHECKPOINTS).is_dir()]
         print(
-            f"{len(restored)} finished runs restored into {args.out}"
+            f"{len(restored) - len(resumable)} finished runs restored into {args.out}"
+            + (
+                f"; {len(resumable)} unfinished, which resume from their carried checkpoints"
+                if resumable
+                else ""
+            )
             + (f"; {len(kept)} it already held were left as they are" if kept else "")
         )
         return 0
@@ -296,8 +310,15 @@ def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
 def _report(args: argparse.Namespace) -> int:
     from lcer.reporting.report import write_report
 
-    path = write_report(args.dir, args.out)
+    path = write_report(args.dir, args.out, carry_checkpoints=args.carry_checkpoints)
     print(f"report written to {path}")
+    if args.carry_checkpoints:
+        from lcer.reporting.archive import carried_checkpoints
+
+        carried = carried_checkpoints(path.parent)
+        print(f"{len(carried)} unfinished runs carry a checkpoint in {path.parent / 'runs'}")
+        for checkpoint in carried:
+            print(f"  {checkpoint.parent.parent.name}: {checkpoint.name}")
     return 0
 
 

@@ -3,6 +3,7 @@ resume rebuilds the running episode and the random states (lcer.exact_resume).""
 
 import json
 import pickle
+import shutil
 import signal
 
 import numpy as np
@@ -190,3 +191,47 @@ def test_wall_time_checkpoints_change_nothing_and_a_kill_loses_only_what_came_af
     assert _untimed(killed.read_progress()) == _untimed(straight.read_progress())
     assert [c.name for c in killed.checkpoints()] == [c.name for c in straight.checkpoints()]
     assert np.array_equal(_actions(killed), _actions(straight))
+
+
+def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
+    tmp_path, monkeypatch, capsys
+):
+    """``lcer report --carry-checkpoints`` keeps a stopped run's newest checkpoint in the
+    report; a new machine restores it, resumes it and ends as the uninterrupted run; the next
+    report archives the finished run without the checkpoint."""
+    common = [*TINY, "--seed", "3"]
+    assert main([*_args(tmp_path / "straight", "sac", "run"), *common]) == 0
+    straight = RunDirectory(tmp_path / "straight" / "run")
+    results, report, fresh = tmp_path / "results", tmp_path / "report", tmp_path / "fresh"
+    with monkeypatch.context() as patch:
+        _stop_at(patch, 145)
+        assert main([*_args(results, "sac", "run"), *common]) == 130
+    capsys.readouterr()
+    assert main(["report", str(results), "--out", str(report), "--carry-checkpoints"]) == 0
+    out = capsys.readouterr().out
+    assert "1 unfinished runs carry a checkpoint" in out and "run: step_0000000145" in out
+    carried = report / "runs" / "run"
+    assert sorted(p.name for p in carried.iterdir()) == [
+        "checkpoints",
+        "config.json",
+        "progress.csv",
+    ]
+
+    shutil.rmtree(results)  # the machine is replaced; the report was committed
+    assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
+    assert "1 unfinished, which resume from their carried checkpoints" in capsys.readouterr().out
+    assert main(["train", "--resume", str(fresh / "run"), "--no-progress"]) == 0
+    captured = capsys.readouterr()
+    assert "resumed from the checkpoint at step 145" in captured.out
+    assert "not bit for bit" not in captured.err
+    resumed = RunDirectory(fresh / "run")
+    assert _untimed(resumed.read_progress()) == _untimed(straight.read_progress())
+    assert np.array_equal(_actions(resumed), _actions(straight))
+
+    assert main(["report", str(fresh), "--out", str(report), "--carry-checkpoints"]) == 0
+    assert "0 unfinished runs carry a checkpoint" in capsys.readouterr().out
+    assert sorted(p.name for p in carried.iterdir()) == [
+        "config.json",
+        "progress.csv",
+        "state.json",
+    ]

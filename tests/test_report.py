@@ -3,16 +3,18 @@
 import csv
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from lcer.cli import main
+from lcer.reporting import archive as archive_module
 from lcer.reporting import figures
 from lcer.reporting.collect import RunRecord
 from lcer.reporting.figures import curve_label, furthest_runs
 from lcer.reporting.stats import band, ema, mean_iqr
-from lcer.rundir import RunDirectory
+from lcer.rundir import RunDirectory, file_digest
 
 # per (agent, seed): eval_mean at 1000, 2000, 3000, 4000, 5000 steps
 CURVES = {
@@ -303,3 +305,41 @@ def test_suite_restore_fills_a_new_results_folder_once(tmp_path, capsys):
         main(["suite", "restore", str(tmp_path / "nothing"), "--out", str(fresh)])
     assert exit_info.value.code == 2
     assert "holds no archived runs" in capsys.readouterr().err
+
+
+def _checkpoint(run, step, payload):
+    folder = run / "checkpoints" / f"step_{step:010d}"
+    folder.mkdir(parents=True)
+    (folder / "model.zip").write_bytes(payload)
+    files = {"model.zip": file_digest(folder / "model.zip")}
+    (folder / "state.json").write_text(json.dumps({"timesteps": step, "files": files}))
+
+
+def test_a_checkpoint_that_changes_while_it_is_carried_gives_way_to_the_one_before(
+    tmp_path, monkeypatch
+):
+    """Rotation beside a running suite can delete the newest checkpoint while it is copied:
+    the copy fails its checksum and the next newest is carried instead."""
+    results, archive = tmp_path / "results", tmp_path / "rep" / "runs"
+    write_runs(results)
+    run = results / "InvertedPendulum-v5_sac_s0"
+    _checkpoint(run, 4000, b"older")
+    _checkpoint(run, 5000, b"newest")
+    copies, original = [], shutil.copytree
+
+    def copytree(source, target, **kwargs):
+        copies.append(Path(source).name)
+        done = original(source, target, **kwargs)
+        if len(copies) == 1:  # the source's model changed half-way
+            (Path(target) / "model.zip").write_bytes(b"newe")
+        return done
+
+    monkeypatch.setattr(archive_module.shutil, "copytree", copytree)
+    carried = archive_module.carry_unfinished_runs(results, archive)
+    assert copies == ["step_0000005000", "step_0000004000"]
+    kept = archive / run.name / "checkpoints"
+    assert carried == [kept / "step_0000004000"]
+    assert [p.name for p in kept.iterdir()] == ["step_0000004000"]
+    assert (kept / "step_0000004000" / "model.zip").read_bytes() == b"older"
+    assert archive_module.carried_checkpoints(tmp_path / "rep") == carried
+    assert not list(archive.glob(".*"))  # no staging folder left behind

@@ -7,8 +7,13 @@ three small files: ``config.json`` (or ``compute_time.json``), ``progress.csv`` 
 results folder (with each ``suite.json``), so the report can always be rebuilt from what is
 committed, and ``lcer suite restore REPORT --out RESULTS`` puts them back into a new results
 folder: ``lcer suite run`` then reuses those runs instead of training them again. An archived
-run is never deleted by a later report; an unfinished run is not archived (it has no
-checkpoint to resume from once its results folder is gone).
+run is never deleted by a later report.
+
+An unfinished run is archived only when asked (``lcer report --carry-checkpoints``): its small
+files and its newest intact checkpoint (model, replay buffer, resume state: 10-30 MB for a
+75k-step locomotion run), which replace any checkpoint carried before and go once the run has
+finished. Restored, the run resumes from it bit for bit. That is how a run longer than a
+machine's life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on elsewhere.
 """
 
 from __future__ import annotations
@@ -17,10 +22,12 @@ import shutil
 from pathlib import Path
 
 from lcer.experiments.suite import SUITE_FILE
+from lcer.rundir import RunDirectory
 
 ARCHIVE_FOLDER = "runs"
 RUN_MARKERS = ("config.json", "compute_time.json")
 RUN_FILES = (*RUN_MARKERS, "progress.csv", "state.json")
+CHECKPOINTS = "checkpoints"  # a carried checkpoint's folder in an archived run, as in a run
 
 
 def run_folders(folder: Path, exclude: Path | None = None) -> list[Path]:
@@ -49,9 +56,66 @@ def archive_finished_runs(folder: str | Path, archive: str | Path) -> list[Path]
             continue
         target = archive / run.relative_to(folder)
         _copy_run(run, target)
+        shutil.rmtree(target / CHECKPOINTS, ignore_errors=True)  # carried while it ran
         copied.append(target)
     _copy_suite_files(folder, archive, overwrite=True)
     return copied
+
+
+def carry_unfinished_runs(folder: str | Path, archive: str | Path) -> list[Path]:
+    """Copy each unfinished run's small files and newest intact checkpoint from the results
+    ``folder`` into ``archive`` (see the module docstring); the checkpoints carried.
+
+    Safe beside a running suite: a checkpoint that rotation removes while it is copied fails
+    its checksums in the copy, and the next newest is carried instead."""
+    folder, archive = Path(folder).resolve(), Path(archive).resolve()
+    if archive == folder or folder.is_relative_to(archive):
+        return []
+    carried = []
+    for run in run_folders(folder, exclude=archive):
+        if (run / "state.json").is_file():
+            continue  # finished: archived whole by archive_finished_runs
+        target = archive / run.relative_to(folder)
+        checkpoint = _carry_newest_checkpoint(RunDirectory(run), target / CHECKPOINTS)
+        if checkpoint is not None:
+            _copy_run(run, target)
+            carried.append(checkpoint)
+    if carried:
+        _copy_suite_files(folder, archive, overwrite=True)
+    return carried
+
+
+def carried_checkpoints(report: str | Path) -> list[Path]:
+    """The checkpoints that the archive of the report folder ``report`` carries (one per
+    unfinished run)."""
+    archive = Path(report) / ARCHIVE_FOLDER
+    if not archive.is_dir():
+        return []
+    return sorted(
+        path
+        for path in archive.rglob("step_*")
+        if path.is_dir() and path.parent.name == CHECKPOINTS
+    )
+
+
+def _carry_newest_checkpoint(run: RunDirectory, into: Path) -> Path | None:
+    """The newest of ``run``'s checkpoints that copies intact into ``into`` (which then holds
+    it alone); ``None``, and ``into`` untouched, when none does."""
+    staging = into.with_name(f".{into.name}.tmp")
+    for checkpoint in reversed(run.checkpoints()):
+        if run.checkpoint_problem(checkpoint) is not None:
+            continue
+        shutil.rmtree(staging, ignore_errors=True)
+        try:
+            shutil.copytree(checkpoint, staging / checkpoint.name)
+        except OSError:  # rotated out while copied
+            continue
+        if run.checkpoint_problem(staging / checkpoint.name) is None:
+            shutil.rmtree(into, ignore_errors=True)
+            staging.rename(into)
+            return into / checkpoint.name
+    shutil.rmtree(staging, ignore_errors=True)
+    return None
 
 
 def archive_of(report: str | Path) -> Path:
@@ -68,8 +132,9 @@ def archive_of(report: str | Path) -> Path:
 
 
 def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[Path]]:
-    """Copy the archived runs of ``report`` into the results folder ``out``: (restored, kept),
-    where kept are the runs ``out`` already holds (they are left as they are)."""
+    """Copy the archived runs of ``report`` (with a carried checkpoint, if any) into the
+    results folder ``out``: (restored, kept), where kept are the runs ``out`` already holds
+    (they are left as they are)."""
     archive, out = archive_of(report), Path(out)
     restored, kept = [], []
     for run in run_folders(archive):
@@ -78,6 +143,8 @@ def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[
             kept.append(target)
             continue
         _copy_run(run, target)
+        if (run / CHECKPOINTS).is_dir():
+            shutil.copytree(run / CHECKPOINTS, target / CHECKPOINTS, dirs_exist_ok=True)
         restored.append(target)
     _copy_suite_files(archive, out, overwrite=False)
     return restored, kept

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from lcer.experiments.suite import SUITE_FILE
-from lcer.reporting.archive import ARCHIVE_FOLDER, archive_finished_runs
+from lcer.reporting.archive import ARCHIVE_FOLDER, archive_finished_runs, carry_unfinished_runs
 from lcer.reporting.collect import RunRecord, collect_runs
 from lcer.reporting.figures import compute_time_figure, learning_curves
 from lcer.reporting.pairs import has_learner_axis, pair_table
@@ -26,12 +26,15 @@ VERSION_NOTE = (
 )
 
 
-def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
+def write_report(
+    folder: str | Path, out: str | Path | None = None, carry_checkpoints: bool = False
+) -> Path:
     """Write ``report.md``, ``tables.md``, ``tables.csv``, figures and ``runs/`` (the
-    finished runs' small files, :mod:`lcer.reporting.archive`); the report's path."""
+    finished runs' small files and, with ``carry_checkpoints``, each unfinished run's newest
+    checkpoint: :mod:`lcer.reporting.archive`); the report's path."""
     folder = Path(folder)
     out = Path(out) if out is not None else folder / "report"
-    records = _records_with_archive(folder, out / ARCHIVE_FOLDER)
+    records = _records_with_archive(folder, out / ARCHIVE_FOLDER, carry_checkpoints)
     if not records:
         raise ValueError(f"{str(folder)!r} holds no run directories with progress rows")
     suite = _suite_info(folder) or _suite_info(out / ARCHIVE_FOLDER)
@@ -57,7 +60,7 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     return report
 
 
-def _records_with_archive(folder: Path, archive: Path) -> list[RunRecord]:
+def _records_with_archive(folder: Path, archive: Path, carry: bool) -> list[RunRecord]:
     """The runs of ``folder``, after archiving its finished ones into ``archive``, plus the
     archived runs ``folder`` no longer holds (a results folder lost with its machine)."""
     if not folder.is_dir():
@@ -65,6 +68,8 @@ def _records_with_archive(folder: Path, archive: Path) -> list[RunRecord]:
     if folder.resolve().is_relative_to(archive.resolve()):
         return collect_runs(folder)  # the report rebuilt from its own archive
     archive_finished_runs(folder, archive)
+    if carry:
+        carry_unfinished_runs(folder, archive)
     records = collect_runs(folder, exclude=archive)
     if archive.is_dir():
         held = {(r.kind, r.env, r.agent, r.seed) for r in records}
