@@ -43,13 +43,16 @@ def test_links_and_cited_results_are_tracked():
 
 
 def test_a_reports_archived_runs_are_not_ignored_by_git():
-    """``lcer report`` archives finished runs in ``REPORT/runs/``; an ignore rule that caught
-    them would drop a report's evidence from every commit without a word."""
+    """``lcer report`` archives finished runs (and, with ``--carry-checkpoints``, unfinished
+    runs' checkpoints) in ``REPORT/runs/``; an ignore rule that caught them would drop a
+    report's evidence, or a run's progress, from every commit without a word."""
     tracked()  # skips outside a git checkout
     archived = [
         "docs/results/any-suite/runs/Hopper-v5_sac_s0/progress.csv",
         "docs/results/any-suite/runs/core1/Hopper-v5_sac_s0/config.json",
         "docs/results/any-suite/runs/suite.json",
+        "docs/results/any-suite/runs/core1/Ant_s0/checkpoints/step_0000060000/model.zip",
+        "docs/results/any-suite/runs/Ant_s0/checkpoints/step_0000060000/replay_buffer.pkl",
     ]
     result = subprocess.run(
         ["git", "check-ignore", "--no-index", *archived], cwd=ROOT, capture_output=True, text=True
