@@ -218,8 +218,12 @@ def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
     ]
 
     shutil.rmtree(results)  # the machine is replaced; the report was committed
+    (fresh / "run").mkdir(parents=True)  # and the suite began the run again before restoring
+    shutil.copy(carried / "config.json", fresh / "run" / "config.json")
     assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
     assert "1 unfinished, which resume from their carried checkpoints" in capsys.readouterr().out
+    assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
+    assert "1 it already held were left as they are" in capsys.readouterr().out
     assert main(["train", "--resume", str(fresh / "run"), "--no-progress"]) == 0
     captured = capsys.readouterr()
     assert "resumed from the checkpoint at step 145" in captured.out

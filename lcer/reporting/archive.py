@@ -134,20 +134,34 @@ def archive_of(report: str | Path) -> Path:
 def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[Path]]:
     """Copy the archived runs of ``report`` (with a carried checkpoint, if any) into the
     results folder ``out``: (restored, kept), where kept are the runs ``out`` already holds
-    (they are left as they are)."""
+    (they are left as they are, unless a carried checkpoint is further along: a suite started
+    on a new machine before its restore, say)."""
     archive, out = archive_of(report), Path(out)
     restored, kept = [], []
     for run in run_folders(archive):
         target = out / run.relative_to(archive)
         if any((target / marker).is_file() for marker in RUN_MARKERS):
-            kept.append(target)
-            continue
+            if not _behind_its_carried_checkpoint(target, run):
+                kept.append(target)
+                continue
+            shutil.rmtree(target / CHECKPOINTS, ignore_errors=True)
         _copy_run(run, target)
         if (run / CHECKPOINTS).is_dir():
             shutil.copytree(run / CHECKPOINTS, target / CHECKPOINTS, dirs_exist_ok=True)
         restored.append(target)
     _copy_suite_files(archive, out, overwrite=False)
     return restored, kept
+
+
+def _behind_its_carried_checkpoint(target: Path, archived: Path) -> bool:
+    """Whether the unfinished, idle run ``target`` has got less far than the checkpoint that
+    its archived copy carries."""
+    carried = sorted((archived / CHECKPOINTS).glob("step_*"))
+    run = RunDirectory(target)
+    if not carried or run.finished_state() is not None or run.in_use():
+        return False
+    own = run.latest_checkpoint()
+    return own is None or run.checkpoint_step(own) < run.checkpoint_step(carried[-1])
 
 
 def _copy_run(source: Path, target: Path) -> None:
