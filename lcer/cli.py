@@ -82,7 +82,8 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         "in REPORT/runs/ (and, with --carry-checkpoints, each unfinished run's newest "
         "checkpoint). This copies them into --out (a new machine's results folder), so "
         "`lcer suite run` reuses the finished runs instead of training them again and "
-        "resumes the carried ones. Runs --out already holds are left as they are.",
+        "resumes the carried ones. Runs --out already holds are left as they are, unless a "
+        "carried checkpoint is further along than an unfinished one.",
     )
     restore.add_argument("report", metavar="REPORT", help="a report folder (or its runs/)")
     restore.add_argument("--out", required=True, help="the results folder to fill")
@@ -138,9 +139,9 @@ def _report_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--carry-checkpoints",
         action="store_true",
-        help="also keep each unfinished run's newest checkpoint in REPORT/runs/ (10-30 MB "
-        "for a 75k-step run), so that after `lcer suite restore` on a new machine "
-        "`lcer suite run` resumes it bit for bit",
+        help="also keep each unfinished run's newest checkpoint in REPORT/runs/ (about "
+        "47 MB for an AntTruncated run of 75k steps), so that after `lcer suite restore` on "
+        "a new machine `lcer suite run` resumes it bit for bit",
     )
 
 
@@ -313,12 +314,14 @@ def _report(args: argparse.Namespace) -> int:
     path = write_report(args.dir, args.out, carry_checkpoints=args.carry_checkpoints)
     print(f"report written to {path}")
     if args.carry_checkpoints:
-        from lcer.reporting.archive import carried_checkpoints
+        from lcer.reporting.archive import ARCHIVE_FOLDER, carried_checkpoints
 
+        archive = path.parent / ARCHIVE_FOLDER
         carried = carried_checkpoints(path.parent)
-        print(f"{len(carried)} unfinished runs carry a checkpoint in {path.parent / 'runs'}")
+        size = sum(f.stat().st_size for c in carried for f in c.iterdir()) / 2**20
+        print(f"{len(carried)} unfinished runs carry a checkpoint in {archive} ({size:.0f} MiB)")
         for checkpoint in carried:
-            print(f"  {checkpoint.parent.parent.name}: {checkpoint.name}")
+            print(f"  {checkpoint.parent.parent.relative_to(archive)}: {checkpoint.name}")
     return 0
 
 

@@ -209,7 +209,7 @@ def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
     capsys.readouterr()
     assert main(["report", str(results), "--out", str(report), "--carry-checkpoints"]) == 0
     out = capsys.readouterr().out
-    assert "1 unfinished runs carry a checkpoint" in out and "run: step_0000000145" in out
+    assert "1 unfinished runs carry a checkpoint" in out and "  run: step_0000000145" in out
     carried = report / "runs" / "run"
     assert sorted(p.name for p in carried.iterdir()) == [
         "checkpoints",

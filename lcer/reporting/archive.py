@@ -10,10 +10,11 @@ folder: ``lcer suite run`` then reuses those runs instead of training them again
 run is never deleted by a later report.
 
 An unfinished run is archived only when asked (``lcer report --carry-checkpoints``): its small
-files and its newest intact checkpoint (model, replay buffer, resume state: 10-30 MB for a
-75k-step locomotion run), which replace any checkpoint carried before and go once the run has
-finished. Restored, the run resumes from it bit for bit. That is how a run longer than a
-machine's life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on elsewhere.
+files and its newest intact checkpoint (model, replay buffer, resume state: 47 MB for an
+AntTruncated run of 75k steps, whose float64 observations fill a buffer allocated whole at
+the start), which replace any checkpoint carried before and go once the run has finished.
+Restored, the run resumes from it bit for bit. That is how a run longer than a machine's
+life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on elsewhere.
 """
 
 from __future__ import annotations
