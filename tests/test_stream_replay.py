@@ -7,11 +7,19 @@ A refactor of the buffers must keep these digests; a deliberate change of behavi
 them in the same commit and says why. (They depend on the pinned numpy, faiss and
 scikit-learn versions and on the CPU's float arithmetic being IEEE: a new BLAS kernel that
 reorders sums may change them, which is then a change to look at, not to wave through.)
+
+The kernels are picked at run time by the CPU's x86-64 level: OpenBLAS, numpy's own SIMD
+loops and faiss take AVX-512 code on a v4 machine and AVX2 code on a v3 one, and the
+k-means of LCER-RM and LCER-CC then ends on other bits (NMER's exact k-NN does not), so the
+digests are kept per level. Both levels give the same samples whatever the thread count.
+A machine of another level skips the test, saying how to record its digests.
 """
 
 from __future__ import annotations
 
 import hashlib
+import platform
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,11 +29,41 @@ from lcer import LCERReplayBuffer, NMERReplayBuffer
 from lcer.experiments.streams import random_stream
 
 STEPS, EVERY, BATCH = 20_000, 1_000, 256  # a sample of BATCH after every EVERY adds
-DIGESTS = {  # recorded at commit b666c8e (and unchanged by the non-finite checks after it)
-    "lcer-rm": "1fd13d655261654fe2489618ea9e876b3927b372f956d3cc7c8ba4ecc60f83f2",
-    "lcer-cc": "9ddc0f9292d92f19acd974249ee01ae15623975725c33b1be0d3d1af2e3ca2d5",
-    "nmer": "e8c98a835a3c3141b6512a7434084eb786fd0b4bb26e3632456adf432008c6b9",
+NMER = "e8c98a835a3c3141b6512a7434084eb786fd0b4bb26e3632456adf432008c6b9"
+DIGESTS = {
+    # Intel Xeon (AVX-512), recorded at commit b666c8e, unchanged by the non-finite checks
+    "x86-64-v4": {
+        "lcer-rm": "1fd13d655261654fe2489618ea9e876b3927b372f956d3cc7c8ba4ecc60f83f2",
+        "lcer-cc": "9ddc0f9292d92f19acd974249ee01ae15623975725c33b1be0d3d1af2e3ca2d5",
+        "nmer": NMER,
+    },
+    # AMD EPYC (AVX2, no AVX-512), recorded on 18 December 2026 at the same behaviour
+    "x86-64-v3": {
+        "lcer-rm": "e72a932279fca64c14a83b1222e8529b16ae7dea5972a47090499fa583189924",
+        "lcer-cc": "2d6e952c8d236ddb5c80d70a16d917909ab12bb00214dda54cf32d3435a1abeb",
+        "nmer": NMER,
+    },
 }
+KINDS = ("lcer-cc", "lcer-rm", "nmer")
+V4_FLAGS = {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}
+V3_FLAGS = {"avx2", "fma", "bmi2", "movbe"}
+
+
+def x86_64_level() -> str:
+    """The CPU's x86-64 micro-architecture level (from /proc/cpuinfo), or the machine name
+    off x86-64."""
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return platform.machine() or "unknown"
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return "x86-64 (no /proc/cpuinfo)"
+    flags = next(
+        (set(line.split(":", 1)[1].split()) for line in lines if line.startswith("flags")), set()
+    )
+    if V4_FLAGS <= flags:
+        return "x86-64-v4"
+    return "x86-64-v3" if V3_FLAGS <= flags else "x86-64"
 
 
 @pytest.fixture(scope="module")
@@ -62,6 +100,12 @@ def replay_digest(kind: str, data: dict) -> str:
     return digest.hexdigest()
 
 
-@pytest.mark.parametrize("kind", sorted(DIGESTS))
+@pytest.mark.parametrize("kind", KINDS)
 def test_a_stream_replay_gives_the_recorded_samples(stream, kind):
-    assert replay_digest(kind, stream) == DIGESTS[kind]
+    level = x86_64_level()
+    if level not in DIGESTS:
+        pytest.skip(
+            f"no digests recorded for a {level} CPU: add replay_digest(kind, stream) of each "
+            "kind under that key of DIGESTS, on a commit whose digests pass on a known level"
+        )
+    assert replay_digest(kind, stream) == DIGESTS[level][kind]
