@@ -254,10 +254,11 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         print("\n".join(builtin_suites()))
         return 0
     if args.suite_command == "restore":
-        from lcer.reporting.archive import CHECKPOINTS, restore_runs
+        from lcer.reporting.archive import restore_runs
+        from lcer.rundir import RunDirectory
 
         restored, kept = restore_runs(args.report, args.out)
-        resumable = [run for run in restored if (run / CHECKPOINTS).is_dir()]
+        resumable = [run for run in restored if RunDirectory(run).checkpoints()]
         print(
             f"{len(restored) - len(resumable)} finished runs restored into {args.out}"
             + (

@@ -28,7 +28,6 @@ from lcer.rundir import RunDirectory
 ARCHIVE_FOLDER = "runs"
 RUN_MARKERS = ("config.json", "compute_time.json")
 RUN_FILES = (*RUN_MARKERS, "progress.csv", "state.json")
-CHECKPOINTS = "checkpoints"  # a carried checkpoint's folder in an archived run, as in a run
 
 
 def run_folders(folder: Path, exclude: Path | None = None) -> list[Path]:
@@ -57,7 +56,7 @@ def archive_finished_runs(folder: str | Path, archive: str | Path) -> list[Path]
             continue
         target = archive / run.relative_to(folder)
         _copy_run(run, target)
-        shutil.rmtree(target / CHECKPOINTS, ignore_errors=True)  # carried while it ran
+        shutil.rmtree(RunDirectory(target).checkpoints_dir, ignore_errors=True)  # carried
         copied.append(target)
     _copy_suite_files(folder, archive, overwrite=True)
     return copied
@@ -77,12 +76,10 @@ def carry_unfinished_runs(folder: str | Path, archive: str | Path) -> list[Path]
         if (run / "state.json").is_file():
             continue  # finished: archived whole by archive_finished_runs
         target = archive / run.relative_to(folder)
-        checkpoint = _carry_newest_checkpoint(RunDirectory(run), target / CHECKPOINTS)
+        checkpoint = _carry_newest_checkpoint(RunDirectory(run), RunDirectory(target))
         if checkpoint is not None:
             _copy_run(run, target)
             carried.append(checkpoint)
-    if carried:
-        _copy_suite_files(folder, archive, overwrite=True)
     return carried
 
 
@@ -92,16 +89,13 @@ def carried_checkpoints(report: str | Path) -> list[Path]:
     archive = Path(report) / ARCHIVE_FOLDER
     if not archive.is_dir():
         return []
-    return sorted(
-        path
-        for path in archive.rglob("step_*")
-        if path.is_dir() and path.parent.name == CHECKPOINTS
-    )
+    return [c for run in run_folders(archive) for c in RunDirectory(run).checkpoints()]
 
 
-def _carry_newest_checkpoint(run: RunDirectory, into: Path) -> Path | None:
-    """The newest of ``run``'s checkpoints that copies intact into ``into`` (which then holds
-    it alone); ``None``, and ``into`` untouched, when none does."""
+def _carry_newest_checkpoint(run: RunDirectory, archived: RunDirectory) -> Path | None:
+    """The newest of ``run``'s checkpoints that copies intact into ``archived`` (which then
+    holds it alone); ``None``, and ``archived`` untouched, when none does."""
+    into = archived.checkpoints_dir
     staging = into.with_name(f".{into.name}.tmp")
     for checkpoint in reversed(run.checkpoints()):
         if run.checkpoint_problem(checkpoint) is not None:
@@ -145,10 +139,11 @@ def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[
             if not _behind_its_carried_checkpoint(target, run):
                 kept.append(target)
                 continue
-            shutil.rmtree(target / CHECKPOINTS, ignore_errors=True)
+            shutil.rmtree(RunDirectory(target).checkpoints_dir, ignore_errors=True)
         _copy_run(run, target)
-        if (run / CHECKPOINTS).is_dir():
-            shutil.copytree(run / CHECKPOINTS, target / CHECKPOINTS, dirs_exist_ok=True)
+        carried = RunDirectory(run).checkpoints_dir
+        if carried.is_dir():
+            shutil.copytree(carried, RunDirectory(target).checkpoints_dir, dirs_exist_ok=True)
         restored.append(target)
     _copy_suite_files(archive, out, overwrite=False)
     return restored, kept
@@ -157,7 +152,7 @@ def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[
 def _behind_its_carried_checkpoint(target: Path, archived: Path) -> bool:
     """Whether the unfinished, idle run ``target`` has got less far than the checkpoint that
     its archived copy carries."""
-    carried = sorted((archived / CHECKPOINTS).glob("step_*"))
+    carried = RunDirectory(archived).checkpoints()
     run = RunDirectory(target)
     if not carried or run.finished_state() is not None or run.in_use():
         return False
