@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any, NoReturn
 
 from lcer.config import add_config_arguments, overrides_from_args
+from lcer.reporting.archive import CARRY_LIMIT_MIB
 from lcer.rundir import SAFETY_CHECKPOINT_MINUTES
 
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
@@ -132,6 +134,16 @@ def _seed_list(text: str) -> list[int]:
         ) from None
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number above 0, got {text!r}")
+    return value
+
+
 def _report_parser(sub: argparse._SubParsersAction) -> None:
     parser = sub.add_parser("report", help="tables and figures from run directories")
     parser.add_argument("dir", metavar="DIR", help="folder of run directories (a suite's --out)")
@@ -142,6 +154,15 @@ def _report_parser(sub: argparse._SubParsersAction) -> None:
         help="also keep each unfinished run's newest checkpoint in REPORT/runs/ (about "
         "47 MB for an AntTruncated run of 75k steps), so that after `lcer suite restore` on "
         "a new machine `lcer suite run` resumes it bit for bit",
+    )
+    parser.add_argument(
+        "--carry-limit-mib",
+        type=_positive_float,
+        default=CARRY_LIMIT_MIB,
+        metavar="MIB",
+        help="refuse a carry that adds and replaces more than this many MiB of committed "
+        "checkpoints (a landing counts what is added and what is removed; default "
+        f"{CARRY_LIMIT_MIB:.0f})",
     )
 
 
@@ -310,14 +331,20 @@ def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _report(args: argparse.Namespace) -> int:
+    from lcer.reporting.archive import ARCHIVE_FOLDER, carried_checkpoints, carry_cost
     from lcer.reporting.report import write_report
 
-    path = write_report(args.dir, args.out, carry_checkpoints=args.carry_checkpoints)
+    limit = int(args.carry_limit_mib * 2**20)
+    out = Path(args.out) if args.out else Path(args.dir) / "report"
+    cost = carry_cost(args.dir, out / ARCHIVE_FOLDER) if args.carry_checkpoints else None
+    path = write_report(args.dir, out, args.carry_checkpoints, carry_limit_bytes=limit)
     print(f"report written to {path}")
-    if args.carry_checkpoints:
-        from lcer.reporting.archive import ARCHIVE_FOLDER, carried_checkpoints
-
+    if cost is not None:
         archive = path.parent / ARCHIVE_FOLDER
+        print(
+            f"this carry adds {cost.added / 2**20:.0f} MiB and replaces "
+            f"{cost.replaced / 2**20:.0f} MiB of committed checkpoints"
+        )
         carried = carried_checkpoints(path.parent)
         size = sum(f.stat().st_size for c in carried for f in c.iterdir()) / 2**20
         print(f"{len(carried)} unfinished runs carry a checkpoint in {archive} ({size:.0f} MiB)")

@@ -83,6 +83,14 @@ class RunConfig:
     eval_every: int = _opt("evaluate every this many env steps")
     eval_episodes: int = _opt("deterministic evaluation episodes")
     checkpoint_every: int = _opt("checkpoint model + buffer every this many steps")
+    keep_checkpoints_every: int = field(
+        default=0,
+        metadata={
+            "help": "also keep every checkpoint whose step is a multiple of this (for "
+            "diagnostics at intermediate steps; a multiple of checkpoint_every); 0: keep only "
+            "the newest two"
+        },
+    )
     device: str = field(default="auto", metadata={"help": "torch/jax device (sb3: cpu, cuda)"})
     goal_statistics: str = field(
         default="per-key",  # what a run written before this field had
@@ -320,6 +328,14 @@ def validate(config: RunConfig) -> None:
         raise ValueError(
             f"checkpoint_every ({config.checkpoint_every}) must be a multiple of eval_every "
             f"({config.eval_every}) so that every checkpoint follows an evaluation row"
+        )
+    keep = config.keep_checkpoints_every
+    if not isinstance(keep, int) or isinstance(keep, bool) or keep < 0:
+        raise ValueError(f"keep_checkpoints_every must be an integer >= 0, got {keep!r}")
+    if keep % config.checkpoint_every:
+        raise ValueError(
+            f"keep_checkpoints_every ({keep}) must be a multiple of checkpoint_every "
+            f"({config.checkpoint_every}), the steps that have a checkpoint"
         )
 
 

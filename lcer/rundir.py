@@ -184,10 +184,12 @@ class RunDirectory:
         timesteps: int,
         state: dict[str, Any],
         extras: dict[str, bytes] | None = None,
+        keep_every: int = 0,
     ) -> Path:
         """model + replay buffer + ``extras`` (file name: bytes) + state, renamed into place
         only once complete; state.json records the size and SHA-256 of every other file, so
-        that a resume can check them."""
+        that a resume can check them. Rotation then spares the scheduled checkpoints at
+        multiples of ``keep_every`` (0: none)."""
         self.checkpoints_dir.mkdir(parents=True, exist_ok=True)
         final = self.checkpoints_dir / f"step_{timesteps:010d}"
         tmp = self.checkpoints_dir / f".tmp_step_{timesteps:010d}"
@@ -218,19 +220,24 @@ class RunDirectory:
         shutil.rmtree(final, ignore_errors=True)
         os.replace(tmp, final)
         _fsync_directory(self.checkpoints_dir)
-        self._rotate()
+        self._rotate(keep_every)
         return final
 
-    def _rotate(self) -> None:
-        """Keep the newest ``KEEP_CHECKPOINTS`` scheduled checkpoints, and an unscheduled one
-        (``"stop": true`` in its state: where a SIGTERM found the run, or the wall-time safety
-        net) only while it is the newest, so that it never pushes out the scheduled steps that
-        analyses read."""
+    def _rotate(self, keep_every: int = 0) -> None:
+        """Keep the newest ``KEEP_CHECKPOINTS`` scheduled checkpoints (and those at multiples
+        of ``keep_every``), and an unscheduled one (``"stop": true`` in its state: where a
+        SIGTERM found the run, or the wall-time safety net) only while it is the newest, so
+        that it never pushes out the scheduled steps that analyses read."""
         checkpoints = self.checkpoints()
         stops = [c for c in checkpoints if self._is_stop(c)]
         superseded = [c for c in stops if c != checkpoints[-1]]
         scheduled = [c for c in checkpoints if c not in stops]
-        for old in superseded + scheduled[:-KEEP_CHECKPOINTS]:
+        old_scheduled = [
+            c
+            for c in scheduled[:-KEEP_CHECKPOINTS]
+            if not (keep_every and self.checkpoint_step(c) % keep_every == 0)
+        ]
+        for old in superseded + old_scheduled:
             shutil.rmtree(old, ignore_errors=True)
 
     def _is_stop(self, checkpoint: Path) -> bool:

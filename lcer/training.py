@@ -575,7 +575,13 @@ class RunCallback(BaseCallback):
                 # unscheduled (a stop's, or the wall-time net's): rotated out once superseded
                 "stop": not self._checkpoint_due,
             }
-            self.run.save_checkpoint(self.model, step, state, {RESUME_STATE: capture(self.model)})
+            self.run.save_checkpoint(
+                self.model,
+                step,
+                state,
+                {RESUME_STATE: capture(self.model)},
+                keep_every=self.config.keep_checkpoints_every,
+            )
             self._saved_step, self._saved_at = step, time.perf_counter()
         for row in self._unwritten_rows:
             self.run.append_progress(row)

@@ -148,3 +148,34 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over(tmp_path):
     shutil.rmtree(run.checkpoints_dir)
     assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
     assert [r["timesteps"] for r in run.read_progress()] == [100, 200, 300]
+
+
+def test_rotation_spares_the_checkpoints_at_multiples_of_keep_every(run):
+    """The newest two scheduled checkpoints stay as always; older ones stay only at
+    multiples of ``keep_every``, and an unscheduled (stop) one goes once superseded."""
+    for step in (1000, 2000, 3000, 4000):
+        run.save_checkpoint(FakeModel(), step, {"row": _row(step)}, keep_every=2000)
+    run.save_checkpoint(FakeModel(), 4500, {"row": _row(4500), "stop": True}, keep_every=2000)
+    run.save_checkpoint(FakeModel(), 5000, {"row": _row(5000)}, keep_every=2000)
+    steps = [run.checkpoint_step(c) for c in run.checkpoints()]
+    assert steps == [2000, 4000, 5000]
+    run.save_checkpoint(FakeModel(), 6000, {"row": _row(6000)})  # keep_every 0: plain rotation
+    assert [run.checkpoint_step(c) for c in run.checkpoints()] == [5000, 6000]
+
+
+def test_a_run_with_keep_checkpoints_every_keeps_each_one_intact_and_refuses_odd_steps(
+    tmp_path, capsys
+):
+    args = ["train", "--env", "InvertedPendulum-v5", "--agent", "sac", "--out", str(tmp_path)]
+    assert main([*args, "--name", "kept", *TINY, "--keep-checkpoints-every", "100"]) == 0
+    run = RunDirectory(tmp_path / "kept")
+    assert [run.checkpoint_step(c) for c in run.checkpoints()] == [100, 200, 300]
+    assert all(run.checkpoint_problem(c) is None for c in run.checkpoints())
+    assert run.config_path.is_file() and '"keep_checkpoints_every": 100' in (
+        run.config_path.read_text()
+    )
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main([*args, "--name", "odd", *TINY, "--keep-checkpoints-every", "150"])
+    err = capsys.readouterr().err
+    assert "keep_checkpoints_every (150) must be a multiple of checkpoint_every (100)" in err

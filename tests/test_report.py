@@ -343,3 +343,48 @@ def test_a_checkpoint_that_changes_while_it_is_carried_gives_way_to_the_one_befo
     assert (kept / "step_0000004000" / "model.zip").read_bytes() == b"older"
     assert archive_module.carried_checkpoints(tmp_path / "rep") == carried
     assert not list(archive.glob(".*"))  # no staging folder left behind
+
+
+def test_a_carry_above_its_limit_is_refused_whole_and_a_repeated_one_costs_nothing(
+    tmp_path, capsys
+):
+    """A landing counts the checkpoints a carry adds and the ones it replaces: above
+    ``--carry-limit-mib`` nothing is copied and the error names each run with its size; the
+    same step carried again changes no bytes and costs nothing."""
+    results, report = tmp_path / "results", tmp_path / "rep"
+    archive = report / "runs"
+    write_runs(results)
+    big, small = results / "InvertedPendulum-v5_sac_s0", results / "InvertedPendulum-v5_sac_s1"
+    _checkpoint(big, 5000, b"x" * 3 * 2**20)
+    _checkpoint(small, 3000, b"y" * 2**20)
+    cost = archive_module.carry_cost(results, archive)
+    sizes = {run: size for run, _, size in cost.per_run}
+    assert sizes[big.name] > 3 * 2**20 > sizes[small.name] > 2**20
+    assert (cost.added, cost.replaced) == (sum(sizes.values()), 0)
+
+    args = ["report", str(results), "--out", str(report), "--carry-checkpoints"]
+    with pytest.raises(SystemExit) as raised:
+        main([*args, "--carry-limit-mib", "3.5"])
+    assert raised.value.code == 2
+    err = capsys.readouterr().err
+    assert "would add 4 MiB and replace 0 MiB" in err and "limit of 4 MiB" in err
+    assert f"{big.name} at step_0000005000 (3 MiB)" in err and small.name in err
+    assert archive_module.carried_checkpoints(report) == []
+
+    assert main([*args, "--carry-limit-mib", "5"]) == 0
+    assert "this carry adds 4 MiB and replaces 0 MiB" in capsys.readouterr().out
+    assert len(archive_module.carried_checkpoints(report)) == 2
+    again = archive_module.carry_cost(results, archive)
+    assert (again.added, again.replaced, again.per_run) == (0, 0, ())
+    assert main([*args, "--carry-limit-mib", "0.5"]) == 0  # nothing new to carry
+
+    _checkpoint(big, 6000, b"z" * 2**20)  # the next carry replaces the older one
+    newer = archive_module.carry_cost(results, archive)
+    assert newer.per_run == ((big.name, "step_0000006000", newer.added),)
+    assert newer.replaced == sizes[big.name]
+
+
+def test_the_carry_limit_must_be_a_positive_number(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["report", str(tmp_path), "--carry-checkpoints", "--carry-limit-mib", "0"])
+    assert "--carry-limit-mib: expected a number above 0, got '0'" in capsys.readouterr().err

@@ -8,11 +8,14 @@ them in the same commit and says why. (They depend on the pinned numpy, faiss an
 scikit-learn versions and on the CPU's float arithmetic being IEEE: a new BLAS kernel that
 reorders sums may change them, which is then a change to look at, not to wave through.)
 
-The kernels are picked at run time by the CPU's x86-64 level: OpenBLAS, numpy's own SIMD
-loops and faiss take AVX-512 code on a v4 machine and AVX2 code on a v3 one, and the
-k-means of LCER-RM and LCER-CC then ends on other bits (NMER's exact k-NN does not), so the
-digests are kept per level. Both levels give the same samples whatever the thread count.
-A machine of another level skips the test, saying how to record its digests.
+The kernels are picked at run time by the CPU, on two axes: the kernel family that
+OpenBLAS chooses (``threadpoolctl`` names it) and the x86-64 level that numpy's own SIMD
+loops and faiss dispatch on. The k-means of LCER-RM and LCER-CC then ends on other bits
+(NMER's exact k-NN does not), so the digests are kept per (family, level). Seen on three
+machines: LCER-RM's samples follow the OpenBLAS family, LCER-CC's the level (an AMD EPYC
+with AVX-512 runs OpenBLAS' Haswell kernels: its LCER-RM digest is the AVX2 EPYC's, its
+LCER-CC digest the AVX-512 Xeon's). The digests do not depend on the thread count. A
+machine of an unrecorded (family, level) skips the test, saying how to record its digests.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import threadpoolctl
 from gymnasium import spaces
 
 from lcer import LCERReplayBuffer, NMERReplayBuffer
@@ -30,19 +34,18 @@ from lcer.experiments.streams import random_stream
 
 STEPS, EVERY, BATCH = 20_000, 1_000, 256  # a sample of BATCH after every EVERY adds
 NMER = "e8c98a835a3c3141b6512a7434084eb786fd0b4bb26e3632456adf432008c6b9"
+RM_XEON = "1fd13d655261654fe2489618ea9e876b3927b372f956d3cc7c8ba4ecc60f83f2"
+RM_HASWELL_KERNELS = "e72a932279fca64c14a83b1222e8529b16ae7dea5972a47090499fa583189924"
+CC_AVX512 = "9ddc0f9292d92f19acd974249ee01ae15623975725c33b1be0d3d1af2e3ca2d5"
+CC_AVX2 = "2d6e952c8d236ddb5c80d70a16d917909ab12bb00214dda54cf32d3435a1abeb"
 DIGESTS = {
     # Intel Xeon (AVX-512), recorded at commit b666c8e, unchanged by the non-finite checks
-    "x86-64-v4": {
-        "lcer-rm": "1fd13d655261654fe2489618ea9e876b3927b372f956d3cc7c8ba4ecc60f83f2",
-        "lcer-cc": "9ddc0f9292d92f19acd974249ee01ae15623975725c33b1be0d3d1af2e3ca2d5",
-        "nmer": NMER,
-    },
+    # (its OpenBLAS family was not written down then: SkylakeX is OpenBLAS' AVX-512 kernel)
+    ("SkylakeX", "x86-64-v4"): {"lcer-rm": RM_XEON, "lcer-cc": CC_AVX512, "nmer": NMER},
     # AMD EPYC (AVX2, no AVX-512), recorded on 18 December 2026 at the same behaviour
-    "x86-64-v3": {
-        "lcer-rm": "e72a932279fca64c14a83b1222e8529b16ae7dea5972a47090499fa583189924",
-        "lcer-cc": "2d6e952c8d236ddb5c80d70a16d917909ab12bb00214dda54cf32d3435a1abeb",
-        "nmer": NMER,
-    },
+    ("Haswell", "x86-64-v3"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX2, "nmer": NMER},
+    # AMD EPYC with AVX-512 (Zen 4), recorded on 20 December 2026 at the same behaviour
+    ("Haswell", "x86-64-v4"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX512, "nmer": NMER},
 }
 KINDS = ("lcer-cc", "lcer-rm", "nmer")
 V4_FLAGS = {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}
@@ -64,6 +67,17 @@ def x86_64_level() -> str:
     if V4_FLAGS <= flags:
         return "x86-64-v4"
     return "x86-64-v3" if V3_FLAGS <= flags else "x86-64"
+
+
+def blas_kernels() -> str:
+    """The kernel family of numpy's OpenBLAS on this CPU (``threadpoolctl``), or what numpy
+    links instead (numpy, imported above, has loaded it)."""
+    libraries = threadpoolctl.threadpool_info()
+    for library in libraries:
+        if library.get("internal_api") == "openblas" and "numpy" in library["filepath"]:
+            return str(library.get("architecture") or "openblas (no architecture)")
+    blas = sorted({str(lib.get("internal_api")) for lib in libraries if lib["user_api"] == "blas"})
+    return "BLAS: " + (", ".join(blas) or "none found")
 
 
 @pytest.fixture(scope="module")
@@ -102,10 +116,11 @@ def replay_digest(kind: str, data: dict) -> str:
 
 @pytest.mark.parametrize("kind", KINDS)
 def test_a_stream_replay_gives_the_recorded_samples(stream, kind):
-    level = x86_64_level()
-    if level not in DIGESTS:
+    machine = (blas_kernels(), x86_64_level())
+    if machine not in DIGESTS:
         pytest.skip(
-            f"no digests recorded for a {level} CPU: add replay_digest(kind, stream) of each "
-            "kind under that key of DIGESTS, on a commit whose digests pass on a known level"
+            f"no digests recorded for OpenBLAS kernels {machine[0]!r} on an {machine[1]} CPU: "
+            "add replay_digest(kind, stream) of each kind under that key of DIGESTS, on a "
+            "commit whose digests pass on a recorded machine"
         )
-    assert replay_digest(kind, stream) == DIGESTS[level][kind]
+    assert replay_digest(kind, stream) == DIGESTS[machine][kind]

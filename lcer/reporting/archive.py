@@ -20,12 +20,16 @@ life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on elsewhere.
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from lcer.experiments.suite import SUITE_FILE
 from lcer.rundir import RunDirectory
 
 ARCHIVE_FOLDER = "runs"
+# A working period's landing is refused whole above 256 MiB of added and removed files (a
+# file added and removed again counting twice); two AntTruncated checkpoints are ~92 MiB.
+CARRY_LIMIT_MIB = 128.0
 RUN_MARKERS = ("config.json", "compute_time.json")
 RUN_FILES = (*RUN_MARKERS, "progress.csv", "state.json")
 
@@ -62,25 +66,88 @@ def archive_finished_runs(folder: str | Path, archive: str | Path) -> list[Path]
     return copied
 
 
-def carry_unfinished_runs(folder: str | Path, archive: str | Path) -> list[Path]:
+def carry_unfinished_runs(
+    folder: str | Path, archive: str | Path, limit_bytes: int | None = None
+) -> list[Path]:
     """Copy each unfinished run's small files and newest intact checkpoint from the results
     ``folder`` into ``archive`` (see the module docstring); the checkpoints carried.
+
+    ``limit_bytes`` caps what the carry changes in the committed tree (:func:`carry_cost`):
+    above it nothing is copied and a ``ValueError`` names the runs and their sizes.
 
     Safe beside a running suite: a checkpoint that rotation removes while it is copied fails
     its checksums in the copy, and the next newest is carried instead."""
     folder, archive = Path(folder).resolve(), Path(archive).resolve()
     if archive == folder or folder.is_relative_to(archive):
         return []
+    runs = _unfinished_runs(folder, archive)
+    if limit_bytes is not None:
+        cost = carry_cost(folder, archive)
+        if cost.added + cost.replaced > limit_bytes:
+            raise ValueError(cost.refusal(limit_bytes))
     carried = []
-    for run in run_folders(folder, exclude=archive):
-        if (run / "state.json").is_file():
-            continue  # finished: archived whole by archive_finished_runs
+    for run in runs:
         target = archive / run.relative_to(folder)
         checkpoint = _carry_newest_checkpoint(RunDirectory(run), RunDirectory(target))
         if checkpoint is not None:
             _copy_run(run, target)
             carried.append(checkpoint)
     return carried
+
+
+def _unfinished_runs(folder: Path, archive: Path) -> list[Path]:
+    """The run directories below ``folder`` that have not finished (no ``state.json``)."""
+    return [r for r in run_folders(folder, exclude=archive) if not (r / "state.json").is_file()]
+
+
+@dataclass(frozen=True)
+class CarryCost:
+    """What a carry changes in the committed tree, in bytes: the checkpoints it adds and the
+    ones it replaces (each run's previous carry). A landing counts every added and every
+    removed file, and a file added and removed again within one landing twice, so a carry
+    repeated within a working period costs its size each time it is replaced."""
+
+    added: int
+    replaced: int
+    per_run: tuple[tuple[str, str, int], ...]  # (run, checkpoint, bytes) of each new carry
+
+    def refusal(self, limit_bytes: int) -> str:
+        runs = ", ".join(f"{run} at {name} ({_mib(size)})" for run, name, size in self.per_run)
+        return (
+            f"carrying these checkpoints would add {_mib(self.added)} and replace "
+            f"{_mib(self.replaced)} of committed files, above the limit of "
+            f"{_mib(limit_bytes)} (--carry-limit-mib): {runs}. Carry fewer runs (let the "
+            "short ones start again), carry once per working period, or raise the limit"
+        )
+
+
+def carry_cost(folder: str | Path, archive: str | Path) -> CarryCost:
+    """The :class:`CarryCost` of carrying each unfinished run's newest intact checkpoint
+    from ``folder`` into ``archive`` now. A run whose archive already carries the same step
+    costs nothing (the same bytes again)."""
+    folder, archive = Path(folder).resolve(), Path(archive).resolve()
+    added = replaced = 0
+    per_run = []
+    for run in _unfinished_runs(folder, archive):
+        newest = RunDirectory(run).latest_checkpoint()
+        if newest is None:
+            continue
+        previous = RunDirectory(archive / run.relative_to(folder)).checkpoints()
+        if [p.name for p in previous] == [newest.name]:
+            continue
+        size = _folder_bytes(newest)
+        added += size
+        replaced += sum(_folder_bytes(p) for p in previous)
+        per_run.append((str(run.relative_to(folder)), newest.name, size))
+    return CarryCost(added, replaced, tuple(per_run))
+
+
+def _folder_bytes(folder: Path) -> int:
+    return sum(f.stat().st_size for f in folder.rglob("*") if f.is_file())
+
+
+def _mib(size: int) -> str:
+    return f"{size / 2**20:.0f} MiB"
 
 
 def carried_checkpoints(report: str | Path) -> list[Path]:

@@ -27,14 +27,20 @@ VERSION_NOTE = (
 
 
 def write_report(
-    folder: str | Path, out: str | Path | None = None, carry_checkpoints: bool = False
+    folder: str | Path,
+    out: str | Path | None = None,
+    carry_checkpoints: bool = False,
+    carry_limit_bytes: int | None = None,
 ) -> Path:
     """Write ``report.md``, ``tables.md``, ``tables.csv``, figures and ``runs/`` (the
     finished runs' small files and, with ``carry_checkpoints``, each unfinished run's newest
-    checkpoint: :mod:`lcer.reporting.archive`); the report's path."""
+    checkpoint, refused above ``carry_limit_bytes``: :mod:`lcer.reporting.archive`); the
+    report's path."""
     folder = Path(folder)
     out = Path(out) if out is not None else folder / "report"
-    records = _records_with_archive(folder, out / ARCHIVE_FOLDER, carry_checkpoints)
+    records = _records_with_archive(
+        folder, out / ARCHIVE_FOLDER, carry_checkpoints, carry_limit_bytes
+    )
     if not records:
         raise ValueError(f"{str(folder)!r} holds no run directories with progress rows")
     suite = _suite_info(folder) or _suite_info(out / ARCHIVE_FOLDER)
@@ -60,16 +66,19 @@ def write_report(
     return report
 
 
-def _records_with_archive(folder: Path, archive: Path, carry: bool) -> list[RunRecord]:
-    """The runs of ``folder``, after archiving its finished ones into ``archive``, plus the
-    archived runs ``folder`` no longer holds (a results folder lost with its machine)."""
+def _records_with_archive(
+    folder: Path, archive: Path, carry: bool, carry_limit: int | None
+) -> list[RunRecord]:
+    """The runs of ``folder``, after archiving its finished ones into ``archive`` (and with
+    ``carry``, the unfinished ones' checkpoints), plus the archived runs ``folder`` no longer
+    holds (a results folder lost with its machine)."""
     if not folder.is_dir():
         raise ValueError(f"{str(folder)!r} is not a folder of run directories")
     if folder.resolve().is_relative_to(archive.resolve()):
         return collect_runs(folder)  # the report rebuilt from its own archive
     archive_finished_runs(folder, archive)
     if carry:
-        carry_unfinished_runs(folder, archive)
+        carry_unfinished_runs(folder, archive, limit_bytes=carry_limit)
     records = collect_runs(folder, exclude=archive)
     if archive.is_dir():
         held = {(r.kind, r.env, r.agent, r.seed) for r in records}
