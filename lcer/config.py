@@ -21,6 +21,8 @@ from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
 from lcer.normalization import GOAL_STATISTICS
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
+MIXUP_REWARDS = ("faithful", "action-cost")
+
 FRAMEWORKS = ("sbx", "sb3")
 ENTROPY_MODES = ("auto", "fixed")  # SB3's -dim(A) target; α held at ent_coef_init
 
@@ -105,6 +107,14 @@ class RunConfig:
             "help": "PER under SBX: write priorities back after each training call ('call', "
             "one jitted loop, SBX's way) or after each gradient step ('step', as SB3 and the "
             "thesis; slower). SB3's PER always refreshes per step"
+        },
+    )
+    mixup_reward: str = field(
+        default="faithful",  # what a run written before this field had
+        metadata={
+            "help": "mixup agents: 'faithful' (the thesis: mix rewards as stored) or "
+            "'action-cost' (mix them without the task's control cost -w|a|^2, which each "
+            "synthetic transition then pays for its own action; not the thesis)"
         },
     )
     nonfinite: str = field(
@@ -312,6 +322,15 @@ def validate(config: RunConfig) -> None:
         )
     if config.per_refresh == "step" and not config.agent_spec.method.agent_classes:
         raise ValueError(f"per_refresh 'step' applies to the PER agents only, not {config.agent!r}")
+    if config.mixup_reward not in MIXUP_REWARDS:
+        raise ValueError(
+            f"mixup_reward must be one of {MIXUP_REWARDS}, got {config.mixup_reward!r}"
+        )
+    if config.mixup_reward != "faithful" and (not config.agent_spec.mixup or config.agent_spec.her):
+        raise ValueError(
+            f"mixup_reward {config.mixup_reward!r} applies to the mixup agents without HER "
+            f"(lcer-rm, lcer-cc, nmer), not {config.agent!r}"
+        )
     if config.nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):

@@ -101,3 +101,22 @@ def is_goal_conditioned(env: Any) -> bool:
     ``env`` is a gymnasium env or an SB3 ``VecEnv``."""
     space = env.observation_space
     return isinstance(space, spaces.Dict) and {"achieved_goal", "desired_goal"} <= set(space)
+
+
+def control_cost_weight(env_id: str) -> float:
+    """``w`` of the task's control cost ``-w * |a|^2`` (MuJoCo locomotion's
+    ``ctrl_cost_weight``), for ``mixup_reward = "action-cost"``.
+
+    :raises ValueError: the task has none (no ``_ctrl_cost_weight``, e.g. InvertedPendulum).
+    """
+    env = make_env(env_id)
+    try:
+        weight = getattr(env.unwrapped, "_ctrl_cost_weight", None)
+    finally:
+        env.close()
+    if not isinstance(weight, int | float):
+        raise ValueError(
+            f"mixup_reward 'action-cost': environment {env_id!r} has no control cost "
+            "(ctrl_cost_weight) to take out of its mixed rewards; use 'faithful'"
+        )
+    return float(weight)

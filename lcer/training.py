@@ -19,7 +19,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
 from lcer.config import RunConfig, resolve_config
-from lcer.envs import is_goal_conditioned, make_env
+from lcer.envs import control_cost_weight, is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
 from lcer.exact_resume import RESUME_STATE, EpisodeRecorder, capture, restore
 from lcer.learners import LEARNERS
@@ -130,6 +130,8 @@ def check_runnable(config: RunConfig) -> None:
             )
         if spec.needs_termination:
             _termination_fn(config, spaces.flatdim(env.observation_space))
+        if config.mixup_reward == "action-cost":
+            control_cost_weight(config.env)
     finally:
         env.close()
 
@@ -175,6 +177,8 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]
         kwargs["termination_fn"] = _termination_fn(config, env.observation_space.shape[0])
     if spec.her and spec.mixup:  # the task's compute_reward, by id (model.zip stores it)
         kwargs["env"] = config.env
+    if config.mixup_reward == "action-cost":
+        kwargs["action_cost_weight"] = control_cost_weight(config.env)
     return load(spec.buffer_class), {**kwargs, "nonfinite": config.nonfinite}
 
 

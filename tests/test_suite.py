@@ -340,6 +340,7 @@ def test_the_shipped_suites_follow_the_thesis_tables():
     names = builtin_suites()
     assert names == sorted(
         [
+            "ant-mixup-reward",
             "beyond-sac",
             "compute-time",
             "locomotion-ant-walker",
@@ -358,7 +359,9 @@ def test_the_shipped_suites_follow_the_thesis_tables():
         assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
         # gymnasium-robotics' hand tasks are other tasks, and the thesis tests SAC only:
         # extra suites, no thesis table
-        assert (suite.table == "") == (name.endswith("-mujoco") or name == "beyond-sac"), name
+        # and the action-cost mixup is not the thesis
+        extra = name.endswith("-mujoco") or name in ("beyond-sac", "ant-mixup-reward")
+        assert (suite.table == "") == extra, name
         for env in suite.envs if suite.table else []:
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
             thesis_agents = {k[2] for k in thesis_cells() if k[0] == suite.table}
@@ -372,6 +375,12 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             order = [job.agent for job in suite.jobs("first") if job.seed == 0]
             assert order[:2] == ["droq/sac", "droq/lcer-rm"]  # a learner's UTD 20: early
             assert order[-2:] == ["crossq/sac", "crossq/lcer-rm"]  # its UTD 1: the cheapest
+        if name == "ant-mixup-reward":  # beside locomotion-ant-walker's faithful lcer-rm
+            faithful = load_suite("locomotion-ant-walker").scale("first")
+            for key in ("steps", "checkpoints"):
+                assert suite.scale("first")[key] == faithful[key]
+            assert "lcer-rm" in faithful["agents"] and suite.agents == ["lcer-rm"]
+            assert [j.overrides["mixup_reward"] for j in suite.jobs("first")] == ["action-cost"] * 3
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name

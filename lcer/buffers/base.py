@@ -97,6 +97,13 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         (:mod:`lcer.buffers.finite`).
     :param strategy: what makes the synthetic transitions (:mod:`lcer.buffers.strategy`):
         a user's own mixup method; LCER and NMER buffers build theirs.
+    :param action_cost_weight: ``w`` of a task whose reward holds a control cost
+        ``-w * |a|^2`` (MuJoCo locomotion's ``ctrl_cost_weight``). ``0`` (the thesis) mixes
+        rewards as stored. Above 0, mixup interpolates the reward *without* its control cost
+        and the synthetic transition pays ``-w * |a_mix|^2`` for its own action: the
+        control cost is convex, so mixing it overstates it by ``w * lam * (1 - lam) *
+        |a_1 - a_2|^2`` (large on AntTruncated, ``w = 0.5``; ``benchmarks/mixup_reward_gap.py``).
+        Not the thesis; uniform samples keep their stored rewards.
     """
 
     def __init__(
@@ -116,8 +123,13 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         defer_first_fit: bool = True,
         nonfinite: str = "raise",
         strategy: MixupStrategy | None = None,
+        action_cost_weight: float = 0.0,
     ) -> None:
         check_policy(nonfinite)
+        if not (isinstance(action_cost_weight, int | float) and 0 <= action_cost_weight < np.inf):
+            raise ValueError(
+                f"action_cost_weight must be a finite number >= 0, got {action_cost_weight!r}"
+            )
         if strategy is None and type(self) is MixupReplayBuffer:
             raise ValueError(
                 "strategy: MixupReplayBuffer needs a mixup strategy (an object with ready, "
@@ -171,6 +183,7 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
         self._since_update = 0
         self.defer_first_fit = bool(defer_first_fit)
         self.nonfinite = nonfinite
+        self.action_cost_weight = float(action_cost_weight)
         self.model: Any = strategy  # the subclasses set their own after this
         self.sampled = False  # whether sample() has been called (ends the deferral)
         self.n_cluster_updates = 0
@@ -197,6 +210,19 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
             self._flat(self.rewards).take(slots, axis=0),
             self._flat(self.next_observations).take(slots, axis=0),
         )
+
+    def control_cost(self, actions: np.ndarray) -> np.ndarray:
+        """``action_cost_weight * |a|^2`` per row (float32)."""
+        weight = np.float32(getattr(self, "action_cost_weight", 0.0))  # older pickles: none
+        return weight * np.einsum("ij,ij->i", actions, actions, dtype=np.float32)
+
+    def gather_for_mixup(self, slots: np.ndarray) -> Transitions:
+        """What strategies mix: :meth:`gather`, with each reward's control cost added back
+        when ``action_cost_weight`` is set (see the class docstring)."""
+        batch = self.gather(slots)
+        if not getattr(self, "action_cost_weight", 0.0):
+            return batch
+        return batch._replace(rewards=batch.rewards + self.control_cost(batch.actions))
 
     def raw_z(self, slots: np.ndarray) -> np.ndarray:
         """Unstandardized (obs, action) rows of the given slots."""
@@ -322,6 +348,8 @@ class MixupReplayBuffer(FiniteInputMixin, ReplayBuffer):
             dones = self._flat(self.dones)[slots] * (1.0 - self._flat(self.timeouts)[slots])
         else:
             batch = self._synthesize(slots)
+            if getattr(self, "action_cost_weight", 0.0):  # each pays for its own action
+                batch = batch._replace(rewards=batch.rewards - self.control_cost(batch.actions))
             dones = np.asarray(
                 self.termination_fn(batch.observations, batch.actions, batch.next_observations)
             )

@@ -163,6 +163,11 @@ class GoalConditionedMixin(_MixupHost):
         termination_fn: str | TerminationFn | None = None,
         **kwargs: Any,
     ) -> None:
+        if kwargs.get("action_cost_weight"):
+            raise ValueError(
+                f"action_cost_weight: {type(self).__name__} takes none (a goal task's reward "
+                "is recomputed by its compute_reward after mixup and holds no control cost)"
+            )
         layout = GoalLayout.from_space(observation_space)
         if isinstance(goal_selection_strategy, GoalSelectionStrategy):
             goal_selection_strategy = goal_selection_strategy.name.lower()

@@ -393,6 +393,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
         minibatch_backend: str | None = None,
         label_mode: str | None = None,
         assign_backend: str = "auto",
+        action_cost_weight: float = 0.0,
     ) -> None:
         options = variant_options(
             variant,
@@ -427,6 +428,7 @@ class LCERReplayBuffer(MixupReplayBuffer):
             z_observation_columns=z_observation_columns,
             defer_first_fit=defer_first_fit,
             nonfinite=nonfinite,
+            action_cost_weight=action_cost_weight,
         )
         self.variant, self.n_clusters, self.options = variant, int(n_clusters), options
         capacity = self.buffer_size * self.n_envs

@@ -45,6 +45,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
         z_observation_columns: np.ndarray | None = None,
         defer_first_fit: bool = True,
         nonfinite: str = "raise",
+        action_cost_weight: float = 0.0,
     ) -> None:
         if (
             isinstance(n_neighbors, bool)
@@ -70,6 +71,7 @@ class NMERReplayBuffer(MixupReplayBuffer):
             z_observation_columns=z_observation_columns,
             defer_first_fit=defer_first_fit,
             nonfinite=nonfinite,
+            action_cost_weight=action_cost_weight,
         )
         self.n_neighbors, self.mixup_alpha, self.knn_backend = (
             int(n_neighbors),

@@ -64,8 +64,9 @@ class StorageView:
         return self._buffer.zscore.std
 
     def gather(self, slots: np.ndarray) -> Transitions:
-        """Raw stored transitions (obs, action, reward, next obs) at ``slots``."""
-        return self._buffer.gather(slots)
+        """Raw stored transitions (obs, action, reward, next obs) at ``slots``; the rewards
+        without their control cost when the buffer has an ``action_cost_weight``."""
+        return self._buffer.gather_for_mixup(slots)
 
     def z(self, slots: np.ndarray) -> np.ndarray:
         """Standardized (obs, action) rows of ``slots``: the space clusters live in."""
