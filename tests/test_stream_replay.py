@@ -8,14 +8,16 @@ them in the same commit and says why. (They depend on the pinned numpy, faiss an
 scikit-learn versions and on the CPU's float arithmetic being IEEE: a new BLAS kernel that
 reorders sums may change them, which is then a change to look at, not to wave through.)
 
-The kernels are picked at run time by the CPU, on two axes: the kernel family that
-OpenBLAS chooses (``threadpoolctl`` names it) and the x86-64 level that numpy's own SIMD
-loops and faiss dispatch on. The k-means of LCER-RM and LCER-CC then ends on other bits
-(NMER's exact k-NN does not), so the digests are kept per (family, level). Seen on three
-machines: LCER-RM's samples follow the OpenBLAS family, LCER-CC's the level (an AMD EPYC
-with AVX-512 runs OpenBLAS' Haswell kernels: its LCER-RM digest is the AVX2 EPYC's, its
-LCER-CC digest the AVX-512 Xeon's). The digests do not depend on the thread count. A
-machine of an unrecorded (family, level) skips the test, saying how to record its digests.
+The kernels are picked at run time, on two axes: the kernel family of OpenBLAS (detected
+from the CPU, or forced by ``OPENBLAS_CORETYPE``; ``threadpoolctl`` names it) and the x86-64
+level that numpy's own SIMD loops and faiss dispatch on. The k-means of LCER-RM and LCER-CC
+then ends on other bits (NMER's exact k-NN does not), so the digests are kept per (family,
+level). Seen on three machines: LCER-RM's samples follow the OpenBLAS family, LCER-CC's the
+level. An AMD EPYC with AVX-512 gives the Xeon's digests with OpenBLAS' own choice
+(SkylakeX), and with ``OPENBLAS_CORETYPE=Haswell`` (set in this workplace's sessions) the
+AVX2 EPYC's LCER-RM digest beside the Xeon's LCER-CC one. The digests do not depend on the
+thread count. A machine of an unrecorded (family, level) skips the test, saying how to
+record its digests.
 """
 
 from __future__ import annotations
@@ -44,7 +46,8 @@ DIGESTS = {
     ("SkylakeX", "x86-64-v4"): {"lcer-rm": RM_XEON, "lcer-cc": CC_AVX512, "nmer": NMER},
     # AMD EPYC (AVX2, no AVX-512), recorded on 18 December 2026 at the same behaviour
     ("Haswell", "x86-64-v3"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX2, "nmer": NMER},
-    # AMD EPYC with AVX-512 (Zen 4), recorded on 20 December 2026 at the same behaviour
+    # AMD EPYC with AVX-512 and OPENBLAS_CORETYPE=Haswell, 20 December 2026, same behaviour
+    # (without the variable its OpenBLAS picks SkylakeX and it gives the Xeon's digests)
     ("Haswell", "x86-64-v4"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX512, "nmer": NMER},
 }
 KINDS = ("lcer-cc", "lcer-rm", "nmer")
