@@ -151,9 +151,9 @@ def _report_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument(
         "--carry-checkpoints",
         action="store_true",
-        help="also keep each unfinished run's newest checkpoint in REPORT/runs/ (about "
-        "47 MB for an AntTruncated run of 75k steps), so that after `lcer suite restore` on "
-        "a new machine `lcer suite run` resumes it bit for bit",
+        help="also keep each unfinished run's newest checkpoint, gzip-compressed, in "
+        "REPORT/runs/ (about 25 MiB for an AntTruncated run), so that after `lcer suite "
+        "restore` on a new machine `lcer suite run` resumes it bit for bit",
     )
     parser.add_argument(
         "--carry-limit-mib",

@@ -1,6 +1,7 @@
 """``lcer report`` on synthetic run directories: its statistics equal a hand computation."""
 
 import csv
+import gzip
 import json
 import shutil
 from pathlib import Path
@@ -340,7 +341,7 @@ def test_a_checkpoint_that_changes_while_it_is_carried_gives_way_to_the_one_befo
     kept = archive / run.name / "checkpoints"
     assert carried == [kept / "step_0000004000"]
     assert [p.name for p in kept.iterdir()] == ["step_0000004000"]
-    assert (kept / "step_0000004000" / "model.zip").read_bytes() == b"older"
+    assert gzip.decompress((kept / "step_0000004000" / "model.zip.gz").read_bytes()) == b"older"
     assert archive_module.carried_checkpoints(tmp_path / "rep") == carried
     assert not list(archive.glob(".*"))  # no staging folder left behind
 
@@ -355,8 +356,9 @@ def test_a_carry_above_its_limit_is_refused_whole_and_a_repeated_one_costs_nothi
     archive = report / "runs"
     write_runs(results)
     big, small = results / "InvertedPendulum-v5_sac_s0", results / "InvertedPendulum-v5_sac_s1"
-    _checkpoint(big, 5000, b"x" * 3 * 2**20)
-    _checkpoint(small, 3000, b"y" * 2**20)
+    noise = np.random.default_rng(0).bytes  # incompressible: carried at about its size
+    _checkpoint(big, 5000, noise(3 * 2**20))
+    _checkpoint(small, 3000, noise(2**20))
     cost = archive_module.carry_cost(results, archive)
     sizes = {run: size for run, _, size in cost.per_run}
     assert sizes[big.name] > 3 * 2**20 > sizes[small.name] > 2**20
@@ -378,10 +380,36 @@ def test_a_carry_above_its_limit_is_refused_whole_and_a_repeated_one_costs_nothi
     assert (again.added, again.replaced, again.per_run) == (0, 0, ())
     assert main([*args, "--carry-limit-mib", "0.5"]) == 0  # nothing new to carry
 
-    _checkpoint(big, 6000, b"z" * 2**20)  # the next carry replaces the older one
+    _checkpoint(big, 6000, noise(2**20))  # the next carry replaces the older one
     newer = archive_module.carry_cost(results, archive)
     assert newer.per_run == ((big.name, "step_0000006000", newer.added),)
     assert newer.replaced == sizes[big.name]
+
+
+def test_a_carried_checkpoint_is_compressed_and_restored_byte_for_byte(tmp_path):
+    """Carried files but ``state.json`` are gzip-compressed (a replay buffer of float64
+    observations about halves); the cost counts the compressed size, and a restore gives the
+    original bytes back, checksums intact."""
+    results, report, fresh = tmp_path / "results", tmp_path / "rep", tmp_path / "fresh"
+    write_runs(results)
+    run = results / "InvertedPendulum-v5_sac_s0"
+    payload = np.repeat(np.random.default_rng(1).normal(size=2**16), 4).tobytes()  # 2 MiB
+    _checkpoint(run, 5000, payload)
+    cost = archive_module.carry_cost(results, report / "runs")
+    assert cost.added < len(payload) / 2
+    (carried,) = archive_module.carry_unfinished_runs(results, report / "runs")
+    assert sorted(f.name for f in carried.iterdir()) == ["model.zip.gz", "state.json"]
+    assert sum(f.stat().st_size for f in carried.iterdir()) == cost.added
+    again = tmp_path / "again" / "runs"  # the same bytes twice: a carry repeated is no change
+    (copy,) = archive_module.carry_unfinished_runs(results, again)
+    assert (copy / "model.zip.gz").read_bytes() == (carried / "model.zip.gz").read_bytes()
+
+    shutil.rmtree(results)
+    archive_module.restore_runs(report, fresh)
+    restored = RunDirectory(fresh / run.name)
+    (checkpoint,) = restored.checkpoints()
+    assert (checkpoint / "model.zip").read_bytes() == payload
+    assert not list(checkpoint.glob("*.gz")) and restored.checkpoint_problem(checkpoint) is None
 
 
 def test_the_carry_limit_must_be_a_positive_number(tmp_path, capsys):

@@ -10,26 +10,80 @@ folder: ``lcer suite run`` then reuses those runs instead of training them again
 run is never deleted by a later report.
 
 An unfinished run is archived only when asked (``lcer report --carry-checkpoints``): its small
-files and its newest intact checkpoint (model, replay buffer, resume state: 47 MB for an
-AntTruncated run of 75k steps, whose float64 observations fill a buffer allocated whole at
-the start), which replace any checkpoint carried before and go once the run has finished.
-Restored, the run resumes from it bit for bit. That is how a run longer than a machine's
-life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on elsewhere.
+files and its newest intact checkpoint (model, replay buffer, resume state: 46.5 MiB for an
+AntTruncated run at 37k steps, whose float64 observations fill a buffer allocated whole at
+the start), gzip-compressed but for its ``state.json`` (24.9 MiB of those 46.5), which
+replace any checkpoint carried before and go once the run has finished. Restored (and
+decompressed, its checksums intact), the run resumes from it bit for bit. That is how a run
+longer than a machine's life (a 75k-step UTD-20 run needs about 3 hours of a core) goes on
+elsewhere. A carry goes into git history, whose landings have a size limit: see
+:class:`CarryCost`.
 """
 
 from __future__ import annotations
 
 import shutil
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from lcer.experiments.suite import SUITE_FILE
 from lcer.rundir import RunDirectory
 
 ARCHIVE_FOLDER = "runs"
 # A working period's landing is refused whole above 256 MiB of added and removed files (a
-# file added and removed again counting twice); two AntTruncated checkpoints are ~92 MiB.
+# file added and removed again counting twice); two AntTruncated checkpoints carry ~50 MiB.
 CARRY_LIMIT_MIB = 128.0
+COMPRESSED = ".gz"  # a carried checkpoint's files but state.json, gzip-compressed
+_CHUNK = 1 << 22
+
+
+def _compressor() -> Any:
+    """gzip at level 6 with a zero timestamp: the same bytes give the same file, so a
+    checkpoint carried again changes nothing in git."""
+    return zlib.compressobj(6, zlib.DEFLATED, 31)
+
+
+def _compressed_size(path: Path) -> int:
+    """The size of ``path`` as :func:`_compress` would write it (streamed, nothing written)."""
+    packer, size = _compressor(), 0
+    with path.open("rb") as source:
+        while chunk := source.read(_CHUNK):
+            size += len(packer.compress(chunk))
+    return size + len(packer.flush())
+
+
+def _compress(path: Path) -> None:
+    """Replace ``path`` by ``path.gz``."""
+    packer = _compressor()
+    with path.open("rb") as source, path.with_name(path.name + COMPRESSED).open("wb") as out:
+        while chunk := source.read(_CHUNK):
+            out.write(packer.compress(chunk))
+        out.write(packer.flush())
+    path.unlink()
+
+
+def _decompress_carried(checkpoint: Path) -> None:
+    """Undo :func:`_compress` for every file of a restored checkpoint folder."""
+    for packed in sorted(checkpoint.glob(f"*{COMPRESSED}")):
+        unpacker = zlib.decompressobj(31)
+        with packed.open("rb") as source, packed.with_suffix("").open("wb") as out:
+            while chunk := source.read(_CHUNK):
+                out.write(unpacker.decompress(chunk))
+            out.write(unpacker.flush())
+        packed.unlink()
+
+
+def _carried_size(checkpoint: Path) -> int:
+    """The bytes ``checkpoint`` takes once carried (compressed; ``state.json`` as it is)."""
+    return sum(
+        f.stat().st_size if f.name == "state.json" else _compressed_size(f)
+        for f in sorted(checkpoint.iterdir())
+        if f.is_file()
+    )
+
+
 RUN_MARKERS = ("config.json", "compute_time.json")
 RUN_FILES = (*RUN_MARKERS, "progress.csv", "state.json")
 
@@ -135,7 +189,7 @@ def carry_cost(folder: str | Path, archive: str | Path) -> CarryCost:
         previous = RunDirectory(archive / run.relative_to(folder)).checkpoints()
         if [p.name for p in previous] == [newest.name]:
             continue
-        size = _folder_bytes(newest)
+        size = _carried_size(newest)
         added += size
         replaced += sum(_folder_bytes(p) for p in previous)
         per_run.append((str(run.relative_to(folder)), newest.name, size))
@@ -173,6 +227,9 @@ def _carry_newest_checkpoint(run: RunDirectory, archived: RunDirectory) -> Path 
         except OSError:  # rotated out while copied
             continue
         if run.checkpoint_problem(staging / checkpoint.name) is None:
+            for file in sorted((staging / checkpoint.name).iterdir()):
+                if file.name != "state.json":
+                    _compress(file)
             shutil.rmtree(into, ignore_errors=True)
             staging.rename(into)
             return into / checkpoint.name
@@ -211,6 +268,8 @@ def restore_runs(report: str | Path, out: str | Path) -> tuple[list[Path], list[
         carried = RunDirectory(run).checkpoints_dir
         if carried.is_dir():
             shutil.copytree(carried, RunDirectory(target).checkpoints_dir, dirs_exist_ok=True)
+            for checkpoint in RunDirectory(target).checkpoints():
+                _decompress_carried(checkpoint)  # carries before compression have none
         restored.append(target)
     _copy_suite_files(archive, out, overwrite=False)
     return restored, kept
