@@ -165,9 +165,9 @@ def test_wall_time_checkpoints_change_nothing_and_a_kill_loses_only_what_came_af
     saved: list[int] = []
     original_save, original_step = RunDirectory.save_checkpoint, RunCallback._on_step
 
-    def save_checkpoint(self, model, timesteps, state, extras=None):
+    def save_checkpoint(self, model, timesteps, state, extras=None, **kwargs):
         saved.append(timesteps)
-        return original_save(self, model, timesteps, state, extras)
+        return original_save(self, model, timesteps, state, extras, **kwargs)
 
     def on_step(self):
         if self.num_timesteps - self.config.warmup_offset == 130:
