@@ -32,6 +32,11 @@ def _opt(help_text: str, **extra: Any) -> Any:
     return field(default=None, metadata={"help": help_text, **extra})
 
 
+def _own(default: Any, help_text: str) -> Any:
+    """A field with a default of its own, which presets leave alone."""
+    return field(default=default, metadata={"help": help_text})
+
+
 @dataclass
 class RunConfig:
     """Everything that determines a run. Field names are the TOML keys and the CLI flags."""
@@ -85,41 +90,32 @@ class RunConfig:
     eval_every: int = _opt("evaluate every this many env steps")
     eval_episodes: int = _opt("deterministic evaluation episodes")
     checkpoint_every: int = _opt("checkpoint model + buffer every this many steps")
-    keep_checkpoints_every: int = field(
-        default=0,
-        metadata={
-            "help": "also keep every checkpoint whose step is a multiple of this (for "
-            "diagnostics at intermediate steps; a multiple of checkpoint_every); 0: keep only "
-            "the newest two"
-        },
+    keep_checkpoints_every: int = _own(
+        0,
+        "also keep every checkpoint whose step is a multiple of this (for "
+        "diagnostics at intermediate steps; a multiple of checkpoint_every); 0: keep only "
+        "the newest two",
     )
-    device: str = field(default="auto", metadata={"help": "torch/jax device (sb3: cpu, cuda)"})
-    goal_statistics: str = field(
-        default="per-key",  # what a run written before this field had
-        metadata={
-            "help": "with normalize_observations on a goal task: 'shared' (one mean/std for "
-            "achieved and desired goals, as HER's reference code; the presets) or 'per-key'"
-        },
+    device: str = _own("auto", "torch/jax device (sb3: cpu, cuda)")
+    goal_statistics: str = _own(
+        "per-key",  # what a run written before this field had
+        "with normalize_observations on a goal task: 'shared' (one mean/std for "
+        "achieved and desired goals, as HER's reference code; the presets) or 'per-key'",
     )
-    per_refresh: str = field(
-        default="call",  # what a run written before this field had
-        metadata={
-            "help": "PER under SBX: write priorities back after each training call ('call', "
-            "one jitted loop, SBX's way) or after each gradient step ('step', as SB3 and the "
-            "thesis; slower). SB3's PER always refreshes per step"
-        },
+    per_refresh: str = _own(
+        "call",  # what a run written before this field had
+        "PER under SBX: write priorities back after each training call ('call', "
+        "one jitted loop, SBX's way) or after each gradient step ('step', as SB3 and the "
+        "thesis; slower). SB3's PER always refreshes per step",
     )
-    mixup_reward: str = field(
-        default="faithful",  # what a run written before this field had
-        metadata={
-            "help": "mixup agents: 'faithful' (the thesis: mix rewards as stored) or "
-            "'action-cost' (mix them without the task's control cost -w|a|^2, which each "
-            "synthetic transition then pays for its own action; not the thesis)"
-        },
+    mixup_reward: str = _own(
+        "faithful",  # what a run written before this field had
+        "mixup agents: 'faithful' (the thesis: mix rewards as stored) or "
+        "'action-cost' (mix them without the task's control cost -w|a|^2, which each "
+        "synthetic transition then pays for its own action; not the thesis)",
     )
-    nonfinite: str = field(
-        default="raise",
-        metadata={"help": "a transition with NaN or inf: 'raise' (stop) or 'skip' (drop, count)"},
+    nonfinite: str = _own(
+        "raise", "a transition with NaN or inf: 'raise' (stop) or 'skip' (drop, count)"
     )
     preset: str = field(default="", metadata={"help": "preset the defaults came from", "cli": 0})
     family: str = field(default="", metadata={"help": "locomotion or robotics", "cli": 0})
