@@ -409,6 +409,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "nonfinite": NONFINITE_POLICIES,
             "goal_statistics": GOAL_STATISTICS,
             "per_refresh": PRIORITY_REFRESH,
+            "mixup_reward": MIXUP_REWARDS,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 
