@@ -336,8 +336,11 @@ def _report(args: argparse.Namespace) -> int:
 
     limit = int(args.carry_limit_mib * 2**20)
     out = Path(args.out) if args.out else Path(args.dir) / "report"
-    cost = carry_cost(args.dir, out / ARCHIVE_FOLDER) if args.carry_checkpoints else None
-    path = write_report(args.dir, out, args.carry_checkpoints, carry_limit_bytes=limit)
+    cost = None
+    if args.carry_checkpoints:  # checked here once, so that write_report need not again
+        cost = carry_cost(args.dir, out / ARCHIVE_FOLDER)
+        cost.check(limit)
+    path = write_report(args.dir, out, args.carry_checkpoints)
     print(f"report written to {path}")
     if cost is not None:
         archive = path.parent / ARCHIVE_FOLDER

@@ -136,9 +136,7 @@ def carry_unfinished_runs(
         return []
     runs = _unfinished_runs(folder, archive)
     if limit_bytes is not None:
-        cost = carry_cost(folder, archive)
-        if cost.added + cost.replaced > limit_bytes:
-            raise ValueError(cost.refusal(limit_bytes))
+        carry_cost(folder, archive).check(limit_bytes)
     carried = []
     for run in runs:
         target = archive / run.relative_to(folder)
@@ -164,6 +162,11 @@ class CarryCost:
     added: int
     replaced: int
     per_run: tuple[tuple[str, str, int], ...]  # (run, checkpoint, bytes) of each new carry
+
+    def check(self, limit_bytes: int) -> None:
+        """Raise ``ValueError`` (:meth:`refusal`) when the carry passes ``limit_bytes``."""
+        if self.added + self.replaced > limit_bytes:
+            raise ValueError(self.refusal(limit_bytes))
 
     def refusal(self, limit_bytes: int) -> str:
         runs = ", ".join(f"{run} at {name} ({_mib(size)})" for run, name, size in self.per_run)
