@@ -245,6 +245,29 @@ def resolve_config(
     return config
 
 
+# bookkeeping that a resumed run may take from the asker without changing what it trains
+RESUME_MAY_DIFFER = frozenset(
+    {
+        "device",
+        "checkpoint_every",
+        "keep_checkpoints_every",
+        "preset",
+        "family",
+        "thesis_checkpoints",
+    }
+)
+
+
+def config_differences(stored: RunConfig, wanted: RunConfig) -> list[str]:
+    """``"field: run has X, suite asks Y"`` for every setting that decides what a run
+    trains and differs between a stored run's configuration and the one asked for."""
+    return [
+        f"{name}: run has {getattr(stored, name)!r}, suite asks {getattr(wanted, name)!r}"
+        for name in FIELDS
+        if name not in RESUME_MAY_DIFFER and getattr(stored, name) != getattr(wanted, name)
+    ]
+
+
 def validate(config: RunConfig) -> None:
     """Raise ``ValueError`` naming the first bad setting."""
     positive = (

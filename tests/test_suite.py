@@ -146,6 +146,45 @@ def test_a_results_folder_may_grow_but_not_change_its_suite(tmp_path):
         check_same_suite(before, {**before, "scale": "thesis"}, tmp_path)
 
 
+def test_a_run_made_with_other_settings_is_refused_before_any_run(tmp_path):
+    """A suite resumes or reuses a run directory as stored: a run made before the suite file
+    (or a preset) changed must not stand in the table for the run the suite now asks for."""
+    out = tmp_path / "out"
+    run_suite(tiny_suite(tmp_path), out=out / "core1", workers=1, agents=["sac"], seeds=[0])
+    before = stamps(out / "core1")
+    changed = tmp_path / "changed.toml"
+    changed.write_text(TINY.format(steps=300).replace("batch_size = 16", "batch_size = 32"))
+    for where in (out, out / "core1"):  # the folder itself and a suite folder below it
+        with pytest.raises(ValueError) as refused:
+            run_suite(changed, out=where, workers=1)
+        message = str(refused.value)
+        assert "1 run(s) in" in message and "move them aside" in message
+        assert "core1/InvertedPendulum-v5_sac_s0: batch_size: run has 16, suite asks 32" in message
+    assert stamps(out / "core1") == before
+    assert not (out / "InvertedPendulum-v5_lcer-rm_s0").exists()  # nothing else started
+    # bookkeeping may differ: the device and the checkpoint cadence change nothing trained
+    relaxed = tmp_path / "relaxed.toml"
+    relaxed.write_text(
+        TINY.format(steps=300).replace(
+            "n_clusters = 8",
+            'n_clusters = 8, device = "cpu", keep_checkpoints_every = 200, checkpoint_every = 200',
+        )
+    )
+    reused = run_suite(relaxed, out=out / "core1", workers=1, agents=["sac"], seeds=[0])
+    assert [o.skipped for o in reused] == [True]
+
+
+def test_a_finished_compute_time_run_with_other_settings_is_named(tmp_path):
+    job = ComputeTimeJob("InvertedPendulum-v5", "lcer-cc", 0, 1000, (1000,), {"update_every": 250})
+    assert job.mismatch(tmp_path) is None  # nothing there yet
+    job.run(tmp_path)
+    assert job.mismatch(tmp_path) is None
+    other = ComputeTimeJob(
+        "InvertedPendulum-v5", "lcer-cc", 0, 1000, (1000,), {"update_every": 100}
+    )
+    assert other.mismatch(tmp_path) == "update_every: run has 250, suite asks 100"
+
+
 def lock_is_free(run_dir: Path) -> bool:
     with (run_dir / ".lock").open("a") as handle:
         try:

@@ -13,11 +13,14 @@ import shutil
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from lcer.registry import COMPUTE_TIME_METHODS
+
+if TYPE_CHECKING:
+    from lcer.config import RunConfig
 
 Rows = list[dict[str, float]]
 
@@ -49,6 +52,13 @@ class Job(ABC):
     def is_finished(self, out: str | Path) -> bool:
         return (Path(out) / self.name / "state.json").is_file()
 
+    def mismatch(self, out: str | Path) -> str | None:
+        """Why the run directory under ``out`` was made with other settings than this job
+        asks for (``None``: it was not, or there is none). A suite resumes or reuses a run
+        as stored, so a run made under another suite file, preset or code would otherwise
+        stand in its table for a run it is not."""
+        return None
+
 
 @dataclass(frozen=True)
 class TrainJob(Job):
@@ -62,10 +72,9 @@ class TrainJob(Job):
     checkpoints: tuple[int, ...] | list[int] = ()
 
     def check(self) -> None:
-        from lcer.config import resolve_config
         from lcer.training import check_runnable
 
-        config = resolve_config(self.env, self.agent, {**self.overrides, "seed": self.seed})
+        config = self.config()
         check_runnable(config)
         off = [c for c in self.checkpoints if c % config.eval_every]
         if off:
@@ -73,6 +82,21 @@ class TrainJob(Job):
                 f"{self.name}: checkpoints {off} are not multiples of eval_every "
                 f"({config.eval_every}); set eval_every in the suite's settings"
             )
+
+    def config(self) -> RunConfig:
+        from lcer.config import resolve_config
+
+        return resolve_config(self.env, self.agent, {**self.overrides, "seed": self.seed})
+
+    def mismatch(self, out: str | Path) -> str | None:
+        from lcer.config import config_differences
+        from lcer.rundir import RunDirectory
+
+        run = RunDirectory(Path(out) / self.name)
+        if not run.config_path.exists():
+            return None
+        differences = config_differences(run.config(), self.config())
+        return "; ".join(differences) if differences else None
 
     def run(self, out: str | Path) -> Rows:
         """Train, resume or reuse the job's run directory under ``out``; its progress rows."""
@@ -126,6 +150,18 @@ class ComputeTimeJob(Job):
                 f"known: {', '.join(COMPUTE_TIME_SETTINGS)}"
             )
         check_env_id(self.env)
+
+    def mismatch(self, out: str | Path) -> str | None:
+        recorded = Path(out) / self.name / "compute_time.json"
+        if not self.is_finished(out) or not recorded.is_file():
+            return None  # an unfinished one is restarted from scratch anyway
+        before, now = json.loads(recorded.read_text()), json.loads(self.describe())
+        changed = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
+        if not changed:
+            return None
+        return "; ".join(
+            f"{k}: run has {before.get(k)!r}, suite asks {now.get(k)!r}" for k in changed
+        )
 
     def run(self, out: str | Path) -> Rows:
         from lcer.experiments.streams import episode_length, random_stream

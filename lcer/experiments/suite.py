@@ -446,10 +446,20 @@ def _runs_kept_below(
     from lcer.experiments.status import holders, suite_folders
 
     folders = suite_folders(out)  # ``out`` first
-    kept, here = [], []
+    placed = []
     for job in jobs:
         found = holders(job, folders)
-        folder = found[0] if found else out
+        placed.append((job, found[0] if found else out))
+    stale = [(folder / job.name, why) for job, folder in placed if (why := job.mismatch(folder))]
+    if stale:
+        listed = "\n".join(f"  {path}: {why}" for path, why in stale)
+        raise ValueError(
+            f"{len(stale)} run(s) in {str(out)!r} were made with other settings than the suite "
+            "asks for now, and would be resumed or reported as they are:\n"
+            f"{listed}\nmove them aside (or choose another --out) to train them anew"
+        )
+    kept, here = [], []
+    for job, folder in placed:
         if folder == out:
             here.append(job)
         elif job.is_finished(folder):
