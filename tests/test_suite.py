@@ -162,6 +162,8 @@ def test_a_run_made_with_other_settings_is_refused_before_any_run(tmp_path):
         assert "core1/InvertedPendulum-v5_sac_s0: batch_size: run has 16, suite asks 32" in message
     assert stamps(out / "core1") == before
     assert not (out / "InvertedPendulum-v5_lcer-rm_s0").exists()  # nothing else started
+    status = {s.name: s for s in suite_status(changed, out=out)}["InvertedPendulum-v5_sac_s0"]
+    assert (status.state, status.mismatch) == ("finished", "batch_size: run has 16, suite asks 32")
     # bookkeeping may differ: the device and the checkpoint cadence change nothing trained
     relaxed = tmp_path / "relaxed.toml"
     relaxed.write_text(

@@ -35,6 +35,7 @@ class RunStatus:
     error: str = ""  # why the last attempt failed
     remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
     folder: str = ""  # the suite folder below ``out`` that holds the run ("": ``out`` itself)
+    mismatch: str = ""  # settings the run was made with that the suite no longer asks for
 
     @property
     def path(self) -> str:
@@ -86,7 +87,10 @@ def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
     last = rows[-1] if rows else {}
     wall = float(last.get("wall_time_s", 0.0))  # empty in rows of older lcer versions
     status = replace(
-        status, last_step=int(last.get("timesteps", 0)), wall_time_s=wall if wall == wall else 0.0
+        status,
+        last_step=int(last.get("timesteps", 0)),
+        wall_time_s=wall if wall == wall else 0.0,
+        mismatch=job.mismatch(folder) or "",
     )
     if run.finished_state() is not None:
         return replace(status, state="finished")
@@ -168,6 +172,8 @@ def format_status(statuses: list[RunStatus]) -> str:
             )
         if status.error:
             notes.append(f"error: {status.error}")
+        if status.mismatch:
+            notes.append(f"made with other settings ({status.mismatch}): a run refuses it")
         lines.append(f"  {status.state:8s} {status.path:{width}s} {where:>13s}  {'; '.join(notes)}")
     counts = {state: sum(s.state == state for s in statuses) for state in STATES}
     summary = ", ".join(f"{n} {state}" for state, n in counts.items() if n)
