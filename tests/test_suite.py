@@ -445,13 +445,11 @@ def test_compute_time_job_times_a_fixed_update_schedule(tmp_path):
 
 def test_a_failed_run_is_reported_and_the_suite_exits_non_zero(tmp_path, capsys):
     from lcer.cli import main
-    from lcer.config import resolve_config
     from lcer.rundir import RunDirectory
 
     suite, out = tiny_suite(tmp_path), tmp_path / "out"
-    held = RunDirectory.create(
-        out / "InvertedPendulum-v5_sac_s0", resolve_config("InvertedPendulum-v5", "sac")
-    )
+    job = next(j for j in load_suite(suite).jobs("quick") if j.name.endswith("_sac_s0"))
+    held = RunDirectory.create(out / job.name, job.config())
     held.acquire()  # another process holds this run: it must fail, the others finish
     try:
         code = main(["suite", "run", str(suite), "--out", str(out), "--workers", "2"])
