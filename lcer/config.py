@@ -258,14 +258,23 @@ RESUME_MAY_DIFFER = frozenset(
 )
 
 
-def config_differences(stored: RunConfig, wanted: RunConfig) -> list[str]:
-    """``"field: run has X, suite asks Y"`` for every setting that decides what a run
-    trains and differs between a stored run's configuration and the one asked for."""
+def differences(
+    stored: dict[str, Any], wanted: dict[str, Any], skip: frozenset[str] = frozenset()
+) -> list[str]:
+    """``"key: run has X, suite asks Y"`` for every key outside ``skip`` whose value differs
+    between a stored run's settings and the ones asked for."""
     return [
-        f"{name}: run has {getattr(stored, name)!r}, suite asks {getattr(wanted, name)!r}"
-        for name in FIELDS
-        if name not in RESUME_MAY_DIFFER and getattr(stored, name) != getattr(wanted, name)
+        f"{key}: run has {stored.get(key)!r}, suite asks {wanted.get(key)!r}"
+        for key in dict.fromkeys([*stored, *wanted])
+        if key not in skip and stored.get(key) != wanted.get(key)
     ]
+
+
+def config_differences(stored: RunConfig, wanted: RunConfig) -> list[str]:
+    """:func:`differences` over the settings that decide what a run trains."""
+    return differences(
+        dataclasses.asdict(stored), dataclasses.asdict(wanted), skip=RESUME_MAY_DIFFER
+    )
 
 
 def validate(config: RunConfig) -> None:

@@ -52,12 +52,12 @@ class Job(ABC):
     def is_finished(self, out: str | Path) -> bool:
         return (Path(out) / self.name / "state.json").is_file()
 
+    @abstractmethod
     def mismatch(self, out: str | Path) -> str | None:
         """Why the run directory under ``out`` was made with other settings than this job
         asks for (``None``: it was not, or there is none). A suite resumes or reuses a run
         as stored, so a run made under another suite file, preset or code would otherwise
         stand in its table for a run it is not."""
-        return None
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,7 @@ class TrainJob(Job):
         run = RunDirectory(Path(out) / self.name)
         if not run.config_path.exists():
             return None
-        differences = config_differences(run.config(), self.config())
-        return "; ".join(differences) if differences else None
+        return "; ".join(config_differences(run.config(), self.config())) or None
 
     def run(self, out: str | Path) -> Rows:
         """Train, resume or reuse the job's run directory under ``out``; its progress rows."""
@@ -152,16 +151,13 @@ class ComputeTimeJob(Job):
         check_env_id(self.env)
 
     def mismatch(self, out: str | Path) -> str | None:
+        from lcer.config import differences
+
         recorded = Path(out) / self.name / "compute_time.json"
         if not self.is_finished(out) or not recorded.is_file():
             return None  # an unfinished one is restarted from scratch anyway
         before, now = json.loads(recorded.read_text()), json.loads(self.describe())
-        changed = sorted(k for k in before.keys() | now.keys() if before.get(k) != now.get(k))
-        if not changed:
-            return None
-        return "; ".join(
-            f"{k}: run has {before.get(k)!r}, suite asks {now.get(k)!r}" for k in changed
-        )
+        return "; ".join(differences(before, now)) or None
 
     def run(self, out: str | Path) -> Rows:
         from lcer.experiments.streams import episode_length, random_stream

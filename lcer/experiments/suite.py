@@ -420,7 +420,9 @@ def _run_suite_in(
         last = outcome.rows[-1] if outcome.rows else {}
         say(f"  {state:6s} {outcome.job.name} (last step {int(last.get('timesteps', 0))})")
 
-    kept, jobs = _runs_kept_below(out, jobs, say, done)
+    placed = _placed(out, jobs)
+    _refuse_other_settings(out, placed)
+    kept, jobs = _runs_kept_below(out, placed, say, done)
     if backend == "ray":
         from lcer.experiments.ray_backend import run_jobs_ray
 
@@ -435,21 +437,18 @@ def _run_suite_in(
     return kept + run_jobs(jobs, out, workers=workers, on_done=done)
 
 
-def _runs_kept_below(
-    out: Path, jobs: list[Job], say: Any, done: Any
-) -> tuple[list[Any], list[Job]]:
-    """Runs that a suite folder below ``out`` holds (one suite per core: ``--out OUT/core1``)
-    belong to that folder's suite: a finished one is reused from there, an unfinished one is
-    left to it (its own command continues it), and neither is started again in ``out``. The
-    outcomes of the reused runs, and the jobs still to run here."""
-    from lcer.experiments.runner import Outcome
+def _placed(out: Path, jobs: list[Job]) -> list[tuple[Job, Path]]:
+    """Each job with the suite folder that holds its run: ``out`` or one below it (one
+    suite per core: ``--out OUT/core1``); ``out`` for a run not begun."""
     from lcer.experiments.status import holders, suite_folders
 
     folders = suite_folders(out)  # ``out`` first
-    placed = []
-    for job in jobs:
-        found = holders(job, folders)
-        placed.append((job, found[0] if found else out))
+    return [(job, next(iter(holders(job, folders)), out)) for job in jobs]
+
+
+def _refuse_other_settings(out: Path, placed: list[tuple[Job, Path]]) -> None:
+    """Before any run: a stored run made with other settings would be resumed or reported
+    as it is, so the suite names each such run and stops."""
     stale = [(folder / job.name, why) for job, folder in placed if (why := job.mismatch(folder))]
     if stale:
         listed = "\n".join(f"  {path}: {why}" for path, why in stale)
@@ -458,6 +457,17 @@ def _runs_kept_below(
             "asks for now, and would be resumed or reported as they are:\n"
             f"{listed}\nmove them aside (or choose another --out) to train them anew"
         )
+
+
+def _runs_kept_below(
+    out: Path, placed: list[tuple[Job, Path]], say: Any, done: Any
+) -> tuple[list[Any], list[Job]]:
+    """Runs that a suite folder below ``out`` holds (one suite per core: ``--out OUT/core1``)
+    belong to that folder's suite: a finished one is reused from there, an unfinished one is
+    left to it (its own command continues it), and neither is started again in ``out``. The
+    outcomes of the reused runs, and the jobs still to run here."""
+    from lcer.experiments.runner import Outcome
+
     kept, here = [], []
     for job, folder in placed:
         if folder == out:
