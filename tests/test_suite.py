@@ -152,6 +152,7 @@ def test_a_run_made_with_other_settings_is_refused_before_any_run(tmp_path):
     out = tmp_path / "out"
     run_suite(tiny_suite(tmp_path), out=out / "core1", workers=1, agents=["sac"], seeds=[0])
     before = stamps(out / "core1")
+    recorded = (out / "core1" / "suite.json").read_bytes()
     changed = tmp_path / "changed.toml"
     changed.write_text(TINY.format(steps=300).replace("batch_size = 16", "batch_size = 32"))
     for where in (out, out / "core1"):  # the folder itself and a suite folder below it
@@ -161,6 +162,8 @@ def test_a_run_made_with_other_settings_is_refused_before_any_run(tmp_path):
         assert "1 run(s) in" in message and "move them aside" in message
         assert "core1/InvertedPendulum-v5_sac_s0: batch_size: run has 16, suite asks 32" in message
     assert stamps(out / "core1") == before
+    assert (out / "core1" / "suite.json").read_bytes() == recorded  # a refusal records nothing
+    assert not (out / "suite.json").exists()
     assert not (out / "InvertedPendulum-v5_lcer-rm_s0").exists()  # nothing else started
     status = {s.name: s for s in suite_status(changed, out=out)}["InvertedPendulum-v5_sac_s0"]
     assert (status.state, status.mismatch) == ("finished", "batch_size: run has 16, suite asks 32")

@@ -409,6 +409,8 @@ def _run_suite_in(
     described = suite.to_json(scale)
     if recorded.is_file():
         check_same_suite(json.loads(recorded.read_text()), json.loads(described), out)
+    placed = _placed(out, jobs)
+    _refuse_other_settings(out, placed)  # before suite.json: a refused suite records nothing
     recorded.write_text(described + "\n", encoding="utf-8")
     say = log or (lambda line: None)
     total = len(suite.jobs(scale))
@@ -420,8 +422,6 @@ def _run_suite_in(
         last = outcome.rows[-1] if outcome.rows else {}
         say(f"  {state:6s} {outcome.job.name} (last step {int(last.get('timesteps', 0))})")
 
-    placed = _placed(out, jobs)
-    _refuse_other_settings(out, placed)
     kept, jobs = _runs_kept_below(out, placed, say, done)
     if backend == "ray":
         from lcer.experiments.ray_backend import run_jobs_ray
