@@ -112,6 +112,12 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
             help="only these of the suite's seeds, in this order, e.g. 2,1",
         )
     run.add_argument("--workers", type=int, help="local processes (default: one per core)")
+    run.add_argument(
+        "--cores",
+        type=_core_list,
+        help="local: run the workers on these cores only, comma-separated (e.g. 1: one suite "
+        "per core, each into its own --out)",
+    )
     run.add_argument("--backend", choices=("local", "ray"), default="local")
     run.add_argument("--address", help="Ray cluster address (default: RAY_ADDRESS or auto)")
     run.add_argument("--cpus-per-run", type=int, default=1, help="Ray: CPUs each run declares")
@@ -132,6 +138,18 @@ def _seed_list(text: str) -> list[int]:
         raise argparse.ArgumentTypeError(
             f"expected comma-separated integers, e.g. 1,2; got {text!r}"
         ) from None
+
+
+def _core_list(text: str) -> list[int]:
+    try:
+        cores = [int(core) for core in _name_list(text)]
+    except ValueError:
+        cores = [-1]
+    if min(cores) < 0:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated core numbers from 0, e.g. 0 or 0,1; got {text!r}"
+        )
+    return cores
 
 
 def _positive_float(text: str) -> float:
@@ -302,6 +320,7 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
             args.suite,
             **_suite_cells(args),
             workers=args.workers,
+            cores=args.cores,
             backend=args.backend,
             address=args.address,
             cpus_per_run=args.cpus_per_run,

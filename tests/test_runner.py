@@ -1,10 +1,15 @@
 """The pinned worker pool: jobs run on their own cores, a rerun reuses finished runs, and a
 failing job is reported without stopping the others."""
 
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
 import pytest
 from conftest import TINY_RUN
 
-from lcer.experiments.runner import TrainJob, core_shares, run_jobs
+from lcer.experiments.jobs import Job, Rows
+from lcer.experiments.runner import TrainJob, core_shares, run_jobs, usable_cores
 
 TINY = {**TINY_RUN, "steps": 200, "eval_episodes": 2, "framework": "sb3"}
 
@@ -43,3 +48,39 @@ def test_duplicate_job_names_are_refused(tmp_path):
 def test_core_shares_split_disjointly():
     assert core_shares([0, 1, 2, 3, 4], 2) == [[0, 2, 4], [1, 3]]
     assert core_shares([0, 1], 2) == [[0], [1]]
+
+
+@dataclass(frozen=True)
+class WhereJob(Job):
+    """Reports the cores and thread budget its worker process was given."""
+
+    env: str = "where"
+    agent: str = "cores"
+    seed: int = 0
+
+    def check(self) -> None:
+        pass
+
+    def run(self, out: str | Path) -> Rows:
+        threads = os.environ["OMP_NUM_THREADS"]
+        return [{"cores": sorted(os.sched_getaffinity(0)), "threads": threads}]
+
+    def mismatch(self, out: str | Path) -> str | None:
+        return None
+
+
+def test_cores_keep_the_workers_on_those_cores(tmp_path):
+    last = usable_cores()[-1]
+    jobs = [WhereJob(seed=seed) for seed in (0, 1)]
+    outcomes = run_jobs(jobs, tmp_path, cores=[last])  # one suite per core: one worker there
+    assert [o.rows for o in outcomes] == [[{"cores": [last], "threads": "1"}]] * 2
+    everywhere = run_jobs([WhereJob()], tmp_path, workers=1)
+    assert everywhere[0].rows[0]["cores"] == usable_cores()
+
+
+def test_a_core_this_process_may_not_use_is_refused_by_number():
+    taken = max(os.sched_getaffinity(0)) + 1
+    with pytest.raises(ValueError, match=f"cores: {taken} not usable here; this process may run"):
+        run_jobs([WhereJob()], "unused", cores=[0, taken])
+    with pytest.raises(ValueError, match="at least one core"):
+        usable_cores([])

@@ -465,6 +465,23 @@ def test_a_failed_run_is_reported_and_the_suite_exits_non_zero(tmp_path, capsys)
     assert len(list(out.glob("*/state.json"))) == 3
 
 
+def test_suite_run_cores_names_a_bad_core_before_any_run(tmp_path, capsys):
+    from lcer.cli import main
+
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    taken = max(os.sched_getaffinity(0)) + 1
+    with pytest.raises(SystemExit):
+        main(["suite", "run", str(suite), "--out", str(out), "--cores", str(taken)])
+    assert f"cores: {taken} not usable here" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["suite", "run", str(suite), "--out", str(out), "--cores", "first"])
+    assert "expected comma-separated core numbers" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["suite", "run", str(suite), "--out", str(out), "--cores", "0", "--backend", "ray"])
+    assert "Ray places its runs itself" in capsys.readouterr().err
+    assert not list(out.glob("*/progress.csv"))  # nothing began
+
+
 def _fake_run(out: Path, name: str, walls: dict[int, float], checkpoint: int = 0) -> RunDirectory:
     """A run directory as training leaves it: progress rows (step: wall time), a checkpoint."""
     run = RunDirectory(out / name)

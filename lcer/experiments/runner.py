@@ -34,6 +34,7 @@ __all__ = [
     "limit_threads",
     "record_failure",
     "run_jobs",
+    "usable_cores",
 ]
 
 
@@ -79,6 +80,23 @@ def core_shares(cores: list[int], workers: int) -> list[list[int]]:
     return [cores[i::workers] for i in range(workers)]
 
 
+def usable_cores(cores: list[int] | None = None) -> list[int]:
+    """The cores a pool runs on: ``cores`` (one suite per core: ``--cores 1``), each one this
+    process may use, or every core it may use."""
+    allowed = sorted(os.sched_getaffinity(0))
+    if cores is None:
+        return allowed
+    if not cores:
+        raise ValueError("cores: expected at least one core number")
+    outside = sorted(set(cores) - set(allowed))
+    if outside:
+        raise ValueError(
+            f"cores: {', '.join(map(str, outside))} not usable here; this process may run "
+            f"on cores {', '.join(map(str, allowed))}"
+        )
+    return sorted(set(cores))
+
+
 def _pin(share: list[int]) -> None:
     os.sched_setaffinity(0, set(share))
     limit_threads(len(share))
@@ -122,15 +140,18 @@ def run_jobs(
     out: str | Path,
     workers: int | None = None,
     on_done: Callable[[Outcome], None] | None = None,
+    cores: list[int] | None = None,
 ) -> list[Outcome]:
-    """Run ``jobs`` on ``workers`` pinned processes (default: one per usable core), finished
-    runs skipped; one ``Outcome`` per job, in the order of ``jobs``.
+    """Run ``jobs`` on ``workers`` pinned processes (default: one per core of ``cores``, or
+    of every usable core), finished runs skipped; one ``Outcome`` per job, in the order of
+    ``jobs``.
 
     Each job runs in a fresh process (spawned, so no JAX or torch thread pool is inherited).
     A job that raises, and a worker that dies (SIGKILL, out of memory), fail that job alone:
     its error goes into its ``Outcome`` and its run directory's ``error.txt``, and the other
     jobs go on. A rerun resumes exactly the jobs that did not finish.
     """
+    cores = usable_cores(cores)  # a core this process may not use is refused before any run
     names = [job.name for job in jobs]
     if len(set(names)) != len(names):
         raise ValueError("run_jobs: two jobs share a run directory name (env, agent, seed)")
@@ -143,7 +164,6 @@ def run_jobs(
                 on_done(outcome)
         else:
             pending.append(i)
-    cores = sorted(os.sched_getaffinity(0))
     workers = min(workers or len(cores), len(cores), max(len(pending), 1))
     free = core_shares(cores, workers)
     context = mp.get_context("spawn")

@@ -308,9 +308,11 @@ def run_suite(
     agents: list[str] | None = None,
     seeds: list[int] | None = None,
     envs: list[str] | None = None,
+    cores: list[int] | None = None,
 ) -> list[Any]:
     """Run every job of ``suite`` at ``scale`` into ``out`` (default ``results/NAME-SCALE``);
     the ``Outcome`` of each. Configurations are checked before the first run starts.
+    ``cores`` (local backend) keeps the workers on those cores, e.g. one suite per core.
 
     ``envs`` / ``agents`` / ``seeds`` run only those of the suite's cells (e.g. the key pair's
     seeds first, or one env per core); the folder stays the suite's, and a later full run
@@ -318,6 +320,12 @@ def run_suite(
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
     if backend not in ("local", "ray"):
         raise ValueError(f"backend must be 'local' or 'ray', got {backend!r}")
+    if cores is not None:
+        if backend == "ray":
+            raise ValueError("cores: Ray places its runs itself; use --cpus-per-run instead")
+        from lcer.experiments.runner import usable_cores
+
+        cores = usable_cores(cores)
     suite.check(scale)
     jobs = suite.select(scale, agents, seeds, envs)  # names a cell the suite lacks before any run
     out = results_folder(suite, scale, out)
@@ -334,6 +342,7 @@ def run_suite(
             gpus_per_run,
             log,
             jobs,
+            cores,
         )
 
 
@@ -402,6 +411,7 @@ def _run_suite_in(
     gpus_per_run: float,
     log: Any,
     jobs: list[Job],
+    cores: list[int] | None,
 ) -> list[Any]:
     from lcer.experiments.runner import run_jobs
 
@@ -434,7 +444,7 @@ def _run_suite_in(
             gpus_per_run=gpus_per_run,
             on_done=done,
         )
-    return kept + run_jobs(jobs, out, workers=workers, on_done=done)
+    return kept + run_jobs(jobs, out, workers=workers, on_done=done, cores=cores)
 
 
 def _placed(out: Path, jobs: list[Job]) -> list[tuple[Job, Path]]:
