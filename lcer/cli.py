@@ -131,25 +131,24 @@ def _name_list(text: str) -> list[str]:
     return names
 
 
-def _seed_list(text: str) -> list[int]:
+def _int_list(text: str, expected: str, least: int | None = None) -> list[int]:
+    """Comma-separated integers (each at least ``least``), or an argparse error saying
+    what was ``expected``."""
     try:
-        return [int(seed) for seed in _name_list(text)]
+        numbers = [int(number) for number in _name_list(text)]
     except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated integers, e.g. 1,2; got {text!r}"
-        ) from None
+        numbers = None
+    if numbers is None or (least is not None and min(numbers) < least):
+        raise argparse.ArgumentTypeError(f"expected {expected}; got {text!r}")
+    return numbers
+
+
+def _seed_list(text: str) -> list[int]:
+    return _int_list(text, "comma-separated integers, e.g. 1,2")
 
 
 def _core_list(text: str) -> list[int]:
-    try:
-        cores = [int(core) for core in _name_list(text)]
-    except ValueError:
-        cores = [-1]
-    if min(cores) < 0:
-        raise argparse.ArgumentTypeError(
-            f"expected comma-separated core numbers from 0, e.g. 0 or 0,1; got {text!r}"
-        )
-    return cores
+    return _int_list(text, "comma-separated core numbers from 0, e.g. 0 or 0,1", least=0)
 
 
 def _positive_float(text: str) -> float:
