@@ -1,7 +1,8 @@
 """lcer: Local Cluster Experience Replay replay buffers for Stable-Baselines3 and SBX.
 
 Everything a user needs is importable from here: the buffers (LCER, NMER, their HER forms,
-PER, MBPO, shuffled HER, NaN-checked uniform), the goal normalizer for HER, the agents that
+PER, MBPO, shuffled HER, NaN-checked uniform; ``episode_end_insert`` of any of the flat
+ones), the goal normalizer for HER, the agents that
 need their own training step (PER SAC in SBX and SB3) and MBPO's callback, and the entry
 points of ``lcer train``, ``lcer suite`` and ``lcer report``. ``PERSAC``, ``TorchPERSAC``,
 ``run_suite`` and ``write_report`` load on first use (SBX and JAX are heavy imports), so
@@ -16,6 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 from lcer.buffers.base import MixupReplayBuffer
+from lcer.buffers.episodic import episode_end_insert
 from lcer.buffers.finite import FiniteReplayBuffer, NonFiniteTransitionError
 from lcer.buffers.her import HerLCERReplayBuffer, HerMixupReplayBuffer, HerNMERReplayBuffer
 from lcer.buffers.lcer import LCERReplayBuffer
@@ -62,6 +64,7 @@ __all__ = [
     "SharedGoalVecNormalize",
     "ShuffledHerReplayBuffer",
     "StorageView",
+    "episode_end_insert",
     "resume",
     "termination_fn_for",
     "train",

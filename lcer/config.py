@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from lcer.buffers.episodic import INSERT_MODES
 from lcer.buffers.finite import NONFINITE_POLICIES
 from lcer.buffers.per import PRIORITY_REFRESH
 from lcer.envs import check_env_id
@@ -113,6 +114,12 @@ class RunConfig:
         "mixup agents: 'faithful' (the thesis: mix rewards as stored) or "
         "'action-cost' (mix them without the task's control cost -w|a|^2, which each "
         "synthetic transition then pays for its own action; not the thesis)",
+    )
+    insert: str = _own(
+        "step",  # what a run written before this field had
+        "when a transition becomes sampleable: 'step' (stored as it happens, SB3's way) or "
+        "'episode' (the whole episode stored at its end, as the thesis' code does for every "
+        "agent); goal-task HER buffers always sample ended episodes only",
     )
     nonfinite: str = _own(
         "raise", "a transition with NaN or inf: 'raise' (stop) or 'skip' (drop, count)"
@@ -359,6 +366,13 @@ def validate(config: RunConfig) -> None:
             f"mixup_reward {config.mixup_reward!r} applies to the mixup agents without HER "
             f"(lcer-rm, lcer-cc, nmer), not {config.agent!r}"
         )
+    if config.insert not in INSERT_MODES:
+        raise ValueError(f"insert must be one of {INSERT_MODES}, got {config.insert!r}")
+    if config.insert == "episode" and config.agent_spec.her:
+        raise ValueError(
+            f"insert 'episode' applies to agents without HER, not {config.agent!r}: a HER "
+            "buffer samples only episodes that have ended already"
+        )
     if config.nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"nonfinite must be one of {NONFINITE_POLICIES}, got {config.nonfinite!r}")
     if config.train_every not in ("step", "episode"):
@@ -442,6 +456,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "goal_statistics": GOAL_STATISTICS,
             "per_refresh": PRIORITY_REFRESH,
             "mixup_reward": MIXUP_REWARDS,
+            "insert": INSERT_MODES,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

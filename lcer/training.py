@@ -18,6 +18,7 @@ from gymnasium import spaces
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
+from lcer.buffers.episodic import episode_end_insert
 from lcer.config import RunConfig, resolve_config
 from lcer.envs import control_cost_weight, is_goal_conditioned, make_env
 from lcer.evaluation import episode_seeds, evaluate
@@ -179,7 +180,10 @@ def buffer_arguments(config: RunConfig, env: Any) -> tuple[type, dict[str, Any]]
         kwargs["env"] = config.env
     if config.mixup_reward == "action-cost":
         kwargs["action_cost_weight"] = control_cost_weight(config.env)
-    return load(spec.buffer_class), {**kwargs, "nonfinite": config.nonfinite}
+    buffer_class = load(spec.buffer_class)
+    if config.insert == "episode":  # the thesis' code: an episode is stored when it ends
+        buffer_class = episode_end_insert(buffer_class)
+    return buffer_class, {**kwargs, "nonfinite": config.nonfinite}
 
 
 def buffer_capacity(config: RunConfig) -> int:
@@ -463,7 +467,7 @@ def _continue_where_it_stopped(model: Any, checkpoint: Path, run: RunDirectory, 
     buffer = model.replay_buffer
     if hasattr(buffer, "truncate_last_trajectory"):  # SB3's HER buffer
         buffer.truncate_last_trajectory()
-    if hasattr(buffer, "flush_episodes"):  # HER mixup: close the episode
+    if hasattr(buffer, "flush_episodes"):  # HER mixup or episode-end insertion: store it
         buffer.flush_episodes()
     model._last_obs = None  # learn() resets the env
     model.set_random_seed(seed)
