@@ -61,6 +61,8 @@ def _actions(run):
         (HOPPER, "sac", [], 145, 145, True),  # SBX, stopped between two checkpoints
         (HOPPER, "lcer-rm", MIXUP, 200, 200, True),  # the stop falls on a checkpoint step
         (HOPPER, "sac", ["--framework", "sb3"], 125, 125, True),  # PyTorch's RNG, SB3's buffer
+        # the running episode's steps are staged in the buffer, not stored: its pickle keeps them
+        (HOPPER, "lcer-rm", [*MIXUP, "--insert", "episode"], 145, 145, True),
         # one rollout is an episode: the checkpoint waits for its end; open HER episodes,
         # observation statistics
         (
@@ -72,7 +74,7 @@ def _actions(run):
             False,
         ),
     ],
-    ids=["sbx sac", "sbx lcer-rm", "sb3 sac", "sbx her-lcer-rm"],
+    ids=["sbx sac", "sbx lcer-rm", "sb3 sac", "sbx lcer-rm episode-end", "sbx her-lcer-rm"],
 )
 def test_a_stopped_run_resumes_bit_for_bit(
     tmp_path, monkeypatch, capsys, env, agent, extra, stop, saved_at, mid_episode
@@ -88,6 +90,9 @@ def test_a_stopped_run_resumes_bit_for_bit(
     assert stopped.latest_checkpoint().name == f"step_{saved_at:010d}"  # the step it was at
     resume_state = pickle.loads((stopped.latest_checkpoint() / RESUME_STATE).read_bytes())
     assert bool(resume_state["episode"]["actions"]) == mid_episode  # steps to replay
+    if "--insert" in extra:  # episode-end insertion: the episode so far is staged, unstored
+        buffer = pickle.loads((stopped.latest_checkpoint() / "replay_buffer.pkl").read_bytes())
+        assert buffer.n_staged == len(resume_state["episode"]["actions"]) > 0
     every = straight.config().eval_every
     assert [r["timesteps"] for r in stopped.read_progress()] == list(
         range(every, saved_at + 1, every)

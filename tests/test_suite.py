@@ -387,6 +387,7 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             "ant-mixup-reward",
             "beyond-sac",
             "compute-time",
+            "hopper-insert-episode",
             "locomotion-ant-walker",
             "locomotion-halfcheetah",
             "locomotion-hopper",
@@ -403,8 +404,12 @@ def test_the_shipped_suites_follow_the_thesis_tables():
         assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
         # gymnasium-robotics' hand tasks are other tasks, and the thesis tests SAC only:
         # extra suites, no thesis table
-        # and the action-cost mixup is not the thesis
-        extra = name.endswith("-mujoco") or name in ("beyond-sac", "ant-mixup-reward")
+        # and the action-cost mixup is not the thesis, nor the insertion measurement's pair
+        extra = name.endswith("-mujoco") or name in (
+            "beyond-sac",
+            "ant-mixup-reward",
+            "hopper-insert-episode",
+        )
         assert (suite.table == "") == extra, name
         for env in suite.envs if suite.table else []:
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
@@ -425,6 +430,12 @@ def test_the_shipped_suites_follow_the_thesis_tables():
                 assert suite.scale("first")[key] == faithful[key]
             assert "lcer-rm" in faithful["agents"] and suite.agents == ["lcer-rm"]
             assert [j.overrides["mixup_reward"] for j in suite.jobs("first")] == ["action-cost"] * 3
+        if name == "hopper-insert-episode":  # beside locomotion-hopper's step-by-step pair
+            hopper = load_suite("locomotion-hopper").scale("first")
+            for key in ("steps", "checkpoints"):
+                assert suite.scale("first")[key] == hopper[key]
+            assert set(suite.agents) == {"sac-utd20", "lcer-rm"} <= set(hopper["agents"])
+            assert {j.overrides["insert"] for j in suite.jobs("first")} == {"episode"}
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name
