@@ -290,10 +290,17 @@ def test_suite_restore_fills_a_new_results_folder_once(tmp_path, capsys):
     for run in results.iterdir():
         if run.is_dir():
             RunDirectory(run).mark_finished({"timesteps": 5000})
+    # a run's TensorBoard log travels with it (what benchmarks/critic_health.py reads)
+    events = RunDirectory(results / "InvertedPendulum-v5_sac_s0").tensorboard_dir
+    events.mkdir()
+    (events / "events.out.tfevents.1.machine-a").write_bytes(b"\x00log of machine a")
     assert main(["report", str(results), "--out", str(report)]) == 0
     capsys.readouterr()
     assert main(["suite", "restore", str(report), "--out", str(fresh)]) == 0
     assert "6 finished runs restored" in capsys.readouterr().out
+    moved = RunDirectory(fresh / "InvertedPendulum-v5_sac_s0").tensorboard_dir
+    assert [f.name for f in moved.iterdir()] == ["events.out.tfevents.1.machine-a"]
+    assert (moved / "events.out.tfevents.1.machine-a").read_bytes() == b"\x00log of machine a"
     for run in results.iterdir():
         if run.is_dir():
             restored = RunDirectory(fresh / run.name)

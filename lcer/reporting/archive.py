@@ -3,12 +3,12 @@
 A results folder holds models, checkpoints and replay buffers (megabytes per run), so it is
 not committed; a machine that is replaced takes it along. A finished run's numbers need only
 three small files: ``config.json`` (or ``compute_time.json``), ``progress.csv`` and
-``state.json``. ``lcer report`` copies them into ``REPORT/runs/`` under the run's path in the
-results folder (with each ``suite.json``), so the report can always be rebuilt from what is
-committed, and ``lcer suite restore REPORT --out RESULTS`` puts them back into a new results
-folder: ``lcer suite run`` then reuses those runs instead of training them again. An archived
-run is never deleted by a later report.
-
+``state.json``. ``lcer report`` copies them, and the run's TensorBoard log (``tb/``, tens of
+KB: the critic loss and α over training, which diagnostics read), into ``REPORT/runs/`` under
+the run's path in the results folder (with each ``suite.json``), so the report can always be
+rebuilt from what is committed, and ``lcer suite restore REPORT --out RESULTS`` puts them
+back into a new results folder: ``lcer suite run`` then reuses those runs instead of
+training them again. An archived run is never deleted by a later report.
 An unfinished run is archived only when asked (``lcer report --carry-checkpoints``): its small
 files and its newest intact checkpoint (model, replay buffer, resume state: 46.5 MiB for an
 AntTruncated run at 37k steps, whose float64 observations fill a buffer allocated whole at
@@ -294,6 +294,9 @@ def _copy_run(source: Path, target: Path) -> None:
     for name in RUN_FILES:
         if (source / name).is_file():
             shutil.copy2(source / name, target / name)
+    logs = RunDirectory(source).tensorboard_dir
+    if logs.is_dir():  # the training log (critic loss, α): diagnostics read it after a move
+        shutil.copytree(logs, RunDirectory(target).tensorboard_dir, dirs_exist_ok=True)
 
 
 def _copy_suite_files(source: Path, target: Path, overwrite: bool) -> None:
