@@ -9,6 +9,7 @@ the run's path in the results folder (with each ``suite.json``), so the report c
 rebuilt from what is committed, and ``lcer suite restore REPORT --out RESULTS`` puts them
 back into a new results folder: ``lcer suite run`` then reuses those runs instead of
 training them again. An archived run is never deleted by a later report.
+
 An unfinished run is archived only when asked (``lcer report --carry-checkpoints``): its small
 files and its newest intact checkpoint (model, replay buffer, resume state: 46.5 MiB for an
 AntTruncated run at 37k steps, whose float64 observations fill a buffer allocated whole at
