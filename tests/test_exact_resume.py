@@ -220,7 +220,9 @@ def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
         "checkpoints",
         "config.json",
         "progress.csv",
+        "tb",  # the training log so far
     ]
+    (first_log,) = (carried / "tb").iterdir()
 
     shutil.rmtree(results)  # the machine is replaced; the report was committed
     (fresh / "run").mkdir(parents=True)  # and the suite began the run again before restoring
@@ -236,6 +238,9 @@ def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
     resumed = RunDirectory(fresh / "run")
     assert _untimed(resumed.read_progress()) == _untimed(straight.read_progress())
     assert np.array_equal(_actions(resumed), _actions(straight))
+    # the resumed run's log holds the first machine's part and its own
+    logs = sorted(resumed.tensorboard_dir.iterdir())
+    assert len(logs) == 2 and first_log.name in [log.name for log in logs]
 
     assert main(["report", str(fresh), "--out", str(report), "--carry-checkpoints"]) == 0
     assert "0 unfinished runs carry a checkpoint" in capsys.readouterr().out
@@ -243,4 +248,6 @@ def test_a_run_carried_in_its_report_resumes_bit_for_bit_on_a_new_machine(
         "config.json",
         "progress.csv",
         "state.json",
+        "tb",
     ]
+    assert len(list((carried / "tb").iterdir())) == 2
