@@ -149,6 +149,18 @@ def test_the_class_is_made_once_and_found_by_name():
         episodic.EpisodeEndNoSuch  # noqa: B018
 
 
+def test_every_registered_flat_buffer_is_found_by_name_in_a_new_process():
+    # SB3 cloudpickles `replay_buffer_class` by name; a fresh process finds the class only
+    # through the by-name table, so a replay method added to the registry must be added there.
+    import lcer.buffers.episodic as episodic
+    from lcer.registry import METHODS
+
+    registered = {
+        method.buffer_class.split(":")[1]: method.buffer_class.split(":")[0] for method in METHODS
+    }
+    assert registered.items() <= episodic._KNOWN_BASES.items()
+
+
 @pytest.mark.parametrize(
     "base,message",
     [
