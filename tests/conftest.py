@@ -3,11 +3,44 @@ signal set-up of the interrupt tests' child processes."""
 
 from __future__ import annotations
 
+import os
 import signal
 
 import numpy as np
 import pytest
 from gymnasium import spaces
+
+
+def _pin_parallel_worker() -> None:
+    """Under ``pytest -n N`` (pytest-xdist) each worker gets its own share of the cores and as
+    many BLAS / OpenMP / torch threads: two-thread PyTorch or JAX beside another busy process
+    runs several times slower, so unpinned workers made the suite slower than one process.
+    JAX obeys only the CPU affinity. Runs before any test module imports torch."""
+    worker, count = (
+        os.environ.get("PYTEST_XDIST_WORKER"),
+        os.environ.get("PYTEST_XDIST_WORKER_COUNT"),
+    )
+    cores = sorted(os.sched_getaffinity(0))
+    if worker is None or count is None or int(count) > len(cores):
+        return
+    share = cores[int(worker.removeprefix("gw")) :: int(count)]
+    os.sched_setaffinity(0, share)
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = str(len(share))
+
+
+_pin_parallel_worker()
+
+# the modules whose tests train several runs or start subprocesses, a minute or more each:
+# under pytest-xdist they go first, so that no worker is left with one of them at the end
+HEAVY_FIRST = ("test_suite.py", "test_learners.py", "test_train_cli.py", "test_exact_resume.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    if os.environ.get("PYTEST_XDIST_WORKER") is not None:
+        heavy = {name: rank for rank, name in enumerate(HEAVY_FIRST)}
+        items.sort(key=lambda item: heavy.get(item.path.name, len(heavy)))
+
 
 OBS_DIM, ACT_DIM = 3, 2
 OBS_SPACE = spaces.Box(-np.inf, np.inf, shape=(OBS_DIM,), dtype=np.float64)

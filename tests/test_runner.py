@@ -79,8 +79,9 @@ def test_cores_keep_the_workers_on_those_cores(tmp_path):
 
 
 def test_a_core_this_process_may_not_use_is_refused_by_number():
-    taken = max(os.sched_getaffinity(0)) + 1
+    allowed = os.sched_getaffinity(0)  # not always core 0: a pinned pytest worker, taskset
+    taken = max(allowed) + 1
     with pytest.raises(ValueError, match=f"cores: {taken} not usable here; this process may run"):
-        run_jobs([WhereJob()], "unused", cores=[0, taken])
+        run_jobs([WhereJob()], "unused", cores=[min(allowed), taken])
     with pytest.raises(ValueError, match="at least one core"):
         usable_cores([])
