@@ -388,6 +388,7 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             "beyond-sac",
             "compute-time",
             "hopper-insert-episode",
+            "hopper-per-refresh",
             "locomotion-ant-walker",
             "locomotion-halfcheetah",
             "locomotion-hopper",
@@ -409,6 +410,7 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             "beyond-sac",
             "ant-mixup-reward",
             "hopper-insert-episode",
+            "hopper-per-refresh",
         )
         assert (suite.table == "") == extra, name
         for env in suite.envs if suite.table else []:
@@ -436,6 +438,12 @@ def test_the_shipped_suites_follow_the_thesis_tables():
                 assert suite.scale("first")[key] == hopper[key]
             assert set(suite.agents) == {"sac-utd20", "lcer-rm"} <= set(hopper["agents"])
             assert {j.overrides["insert"] for j in suite.jobs("first")} == {"episode"}
+        if name == "hopper-per-refresh":  # beside locomotion-hopper's per-call PER-UTD20
+            hopper = load_suite("locomotion-hopper").scale("first")
+            for key in ("steps", "checkpoints"):
+                assert suite.scale("first")[key] == hopper[key]
+            assert suite.agents == ["per-utd20"] and "per-utd20" in hopper["agents"]
+            assert {j.overrides["per_refresh"] for j in suite.jobs("first")} == {"step"}
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name
