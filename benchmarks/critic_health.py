@@ -15,8 +15,9 @@ the actor loss (about -E[Q] + α log π, so it tracks the scale of the Q values)
 
     python benchmarks/critic_health.py RUN_DIR [RUN_DIR ...] [--episodes 5] [--batch 1024]
 
-SBX and SB3 SAC runs (Box observations) are supported; the TD loss is SAC's, with the entropy
-term and the minimum over the target critics, as the learners compute it.
+Runs of every SBX learner (SAC, DroQ, TD3, CrossQ, TQC) and of SB3's SAC, with Box
+observations, are supported; Q and the TD loss are each learner's own (``critic_values.py``):
+the minimum over twin critics, or TQC's truncated quantile mixture and quantile Huber loss.
 """
 
 from __future__ import annotations
@@ -24,13 +25,13 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_line
+from critic_values import td_loss_and_grad_norm
 from q_bias import episode_bias
 
 
@@ -50,62 +51,6 @@ def saved_models(run_dir: Path) -> list[tuple[int, Path, Path | None]]:
         if not saved or step > saved[-1][0]:
             saved.append((step, run.final_model_path, None))
     return saved
-
-
-def td_loss_and_grad_norm(model: Any, batch: Any, gamma: float, seed: int) -> tuple[float, float]:
-    """SAC's critic loss on ``batch`` and the global L2 norm of its gradient."""
-    obs, actions = np.asarray(batch.observations), np.asarray(batch.actions)
-    next_obs = np.asarray(batch.next_observations)
-    rewards = np.asarray(batch.rewards).reshape(-1)
-    dones = np.asarray(batch.dones).reshape(-1)
-    if hasattr(model.policy, "qf_state"):
-        return _sbx_td(model, obs, actions, next_obs, rewards, dones, gamma, seed)
-    return _sb3_td(model, obs, actions, next_obs, rewards, dones, gamma, seed)
-
-
-def _sbx_td(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tuple[float, float]:
-    import jax
-    import jax.numpy as jnp
-
-    qf, actor, ent = model.policy.qf_state, model.policy.actor_state, model.ent_coef_state
-    _, noise_key, dropout_target, dropout_current = jax.random.split(jax.random.key(seed), 4)
-    dist = actor.apply_fn(actor.params, next_obs)
-    next_actions = dist.sample(seed=noise_key)
-    alpha = ent.apply_fn({"params": ent.params})
-    next_q = qf.apply_fn(qf.target_params, next_obs, next_actions, rngs={"dropout": dropout_target})
-    target = rewards[:, None] + (1 - dones[:, None]) * gamma * (
-        jnp.min(next_q, axis=0) - alpha * dist.log_prob(next_actions)[:, None]
-    )
-
-    def loss(params: Any) -> Any:
-        q = qf.apply_fn(params, obs, actions, rngs={"dropout": dropout_current})
-        return 0.5 * ((target - q) ** 2).mean(axis=1).sum()
-
-    value, grads = jax.value_and_grad(loss)(qf.params)
-    norm = jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree_util.tree_leaves(grads)))
-    return float(value), float(norm)
-
-
-def _sb3_td(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tuple[float, float]:
-    import torch as th
-
-    th.manual_seed(seed)
-    as_tensor = lambda x: th.as_tensor(x, dtype=th.float32)  # noqa: E731
-    obs, actions, next_obs = as_tensor(obs), as_tensor(actions), as_tensor(next_obs)
-    rewards, dones = as_tensor(rewards)[:, None], as_tensor(dones)[:, None]
-    learned = model.ent_coef_optimizer is not None
-    alpha = th.exp(model.log_ent_coef.detach()) if learned else model.ent_coef_tensor
-    with th.no_grad():
-        next_actions, next_log_prob = model.actor.action_log_prob(next_obs)
-        next_q = th.cat(model.critic_target(next_obs, next_actions), dim=1)
-        next_q = next_q.min(dim=1, keepdim=True).values
-        target = rewards + (1 - dones) * gamma * (next_q - alpha * next_log_prob.reshape(-1, 1))
-    model.critic.zero_grad()
-    q_values = model.critic(obs, actions)
-    loss = 0.5 * sum(((q - target) ** 2).mean() for q in q_values)
-    loss.backward()
-    norm = th.sqrt(sum((p.grad**2).sum() for p in model.critic.parameters() if p.grad is not None))
-    return float(loss), float(norm)
 
 
 def model_rows(run_dir: Path, episodes: int, batch_size: int) -> list[str]:

@@ -2,10 +2,11 @@
 
 For each given run directory (the final model, or the newest intact checkpoint of an
 unfinished run) this plays ``--episodes`` deterministic evaluation episodes, and at every
-step compares the critics' estimate Q(s, a) (the minimum over SAC's critics, as the target
-uses) with the discounted return actually collected from that step on. A UTD-20 SAC that
-collapses typically shows a large positive bias (Q far above the return); the issue's
-diagnosis of ``sac-utd20`` against ``lcer-rm`` on Hopper reads exactly this table.
+step compares the critics' estimate Q(s, a) (the learner's own: the minimum over SAC's twin
+critics, as the target uses; TQC's truncated quantile mean; ``critic_values.py``) with the
+discounted return actually collected from that step on. A UTD-20 SAC that collapses
+typically shows a large positive bias (Q far above the return); the issue's diagnosis of
+``sac-utd20`` against ``lcer-rm`` on Hopper reads exactly this table.
 
 Only steps at least ``1 / (1 - gamma)`` before a time-limit truncation are scored (the
 return of a truncated tail is cut short); terminal steps end the sum exactly.
@@ -24,6 +25,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_line
+from critic_values import q_values
 
 
 def load_run(run_dir: Path):
@@ -35,21 +37,6 @@ def load_run(run_dir: Path):
     env = task_env(config)
     model = agent_class(config).load(model_path, env=None, device="cpu")
     return config, model, env, model_path
-
-
-def q_values(model, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """min over critics of Q(obs, actions), for SBX (JAX) or SB3 (torch) SAC."""
-    if hasattr(model.policy, "qf_state"):  # SBX
-        state = model.policy.qf_state
-        import jax
-
-        values = state.apply_fn(state.params, obs, actions, rngs={"dropout": jax.random.key(0)})
-        return np.asarray(values).min(axis=0).reshape(-1)
-    import torch as th
-
-    with th.no_grad():
-        values = model.critic(th.as_tensor(obs).float(), th.as_tensor(actions).float())
-    return th.stack(values).min(dim=0).values.numpy().reshape(-1)
 
 
 def episode_bias(model, env, gamma: float, seed: int) -> tuple[np.ndarray, np.ndarray, float]:
