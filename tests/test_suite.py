@@ -40,6 +40,9 @@ seeds = [0, 1]
 settings = {{ framework = "sb3", learning_starts = 100, eval_every = 100, eval_episodes = 2, \
 net_arch = [16, 16], batch_size = 16, n_clusters = 8 }}
 
+[agent_settings."lcer-rm"]  # the suite machinery is under test here, not LCER's UTD 20
+gradient_steps = 2
+
 [scale.quick]
 steps = {steps}
 checkpoints = [200, {steps}]
@@ -357,6 +360,24 @@ def test_a_malformed_suite_file_names_the_bad_key(tmp_path, text, message):
     path = tmp_path / "bad.toml"
     path.write_text(text)
     with pytest.raises(ValueError, match=message):
+        load_suite(path)
+
+
+def test_agent_settings_apply_to_that_agents_runs_only(tmp_path):
+    suite = load_suite(tiny_suite(tmp_path))
+    jobs = {job.name: job for job in suite.jobs("quick")}
+    lcer_rm, sac = jobs["InvertedPendulum-v5_lcer-rm_s0"], jobs["InvertedPendulum-v5_sac_s1"]
+    assert lcer_rm.overrides["gradient_steps"] == 2 and "gradient_steps" not in sac.overrides
+    assert lcer_rm.overrides["n_clusters"] == 8  # the suite's settings still apply
+    assert lcer_rm.config().gradient_steps == 2 and sac.config().gradient_steps == 1
+    path = tiny_suite(tmp_path)
+    path.write_text(path.read_text().replace('agent_settings."lcer-rm"', 'agent_settings."nmer"'))
+    with pytest.raises(ValueError, match="agent_settings names agent 'nmer', which the suite"):
+        load_suite(path)
+    text = TINY.format(steps=300)
+    header = text[text.index("[agent_settings") : text.index("[scale.quick]")]
+    path.write_text(text.replace(header, "agent_settings = { sac = 1 }\n\n"))
+    with pytest.raises(ValueError, match=r"agent_settings\.sac must be a table, got 1"):
         load_suite(path)
 
 

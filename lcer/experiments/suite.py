@@ -10,9 +10,14 @@ A suite is a TOML file (the thesis' tables ship in ``lcer/suites/``)::
     seeds = [0, 1, 2]
     settings = { framework = "sbx" }   # RunConfig keys for every run (optional)
 
+    [agent_settings.lcer-rm]           # RunConfig keys for one agent's runs (optional)
+    n_clusters = 20
+
     [scale.thesis]                     # one table per scale: steps, checkpoints, settings
     steps = 15_000
     checkpoints = [5_000, 10_000, 15_000]
+
+A run's settings are the suite's, then its scale's, then its agent's, the later winning.
 
 Every key is checked; a bad one is a ``ValueError`` that names the file and the key.
 """
@@ -34,7 +39,17 @@ from lcer.experiments.jobs import COMPUTE_TIME_METHODS, ComputeTimeJob, Job, Tra
 from lcer.signals import sigterm_as_interrupt
 
 KINDS = ("training", "compute-time")
-TOP_KEYS = {"name", "table", "kind", "envs", "agents", "seeds", "settings", "scale"}
+TOP_KEYS = {
+    "name",
+    "table",
+    "kind",
+    "envs",
+    "agents",
+    "seeds",
+    "settings",
+    "agent_settings",
+    "scale",
+}
 SCALE_KEYS = {"steps", "checkpoints", "settings", "agents"}
 SUITE_FILE = "suite.json"
 SUITE_LOCK = ".suite.lock"
@@ -50,6 +65,7 @@ class Suite:
     kind: str = "training"
     table: str = ""
     settings: dict[str, Any] = field(default_factory=dict)
+    agent_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
     source: str = ""
 
     def scale(self, scale: str) -> dict[str, Any]:
@@ -68,16 +84,15 @@ class Suite:
         jobs: list[Job] = []
         for env in self.envs:
             for agent in agents:
+                own = {**settings, **self.agent_settings.get(agent, {})}
                 for seed in self.seeds:
                     if self.kind == "compute-time":
                         jobs.append(
-                            ComputeTimeJob(env, agent, seed, steps, tuple(checkpoints), settings)
+                            ComputeTimeJob(env, agent, seed, steps, tuple(checkpoints), own)
                         )
                     else:
                         jobs.append(
-                            TrainJob(
-                                env, agent, seed, {**settings, "steps": steps}, tuple(checkpoints)
-                            )
+                            TrainJob(env, agent, seed, {**own, "steps": steps}, tuple(checkpoints))
                         )
         return _in_run_order(jobs, self.seeds, self.envs)
 
@@ -229,6 +244,16 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
     parsed = {
         scale: _parse_scale(body, f"{where}, scale.{scale}") for scale, body in scales.items()
     }
+    agent_settings = _typed(data, "agent_settings", dict, where, default={})
+    named = set(agents).union(*(body.get("agents", ()) for body in parsed.values()))
+    for agent, own in agent_settings.items():
+        if agent not in named:
+            raise ValueError(
+                f"{where}: agent_settings names agent {agent!r}, which the suite does not run; "
+                f"it runs {', '.join(sorted(named))}"
+            )
+        if not isinstance(own, dict):
+            raise ValueError(f"{where}: agent_settings.{agent} must be a table, got {own!r}")
     return Suite(
         name=name,
         envs=envs,
@@ -238,6 +263,7 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
         kind=kind,
         table=str(data.get("table", "")),
         settings=settings,
+        agent_settings=agent_settings,
         source=source,
     )
 
