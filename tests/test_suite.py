@@ -379,6 +379,9 @@ def test_agent_settings_apply_to_that_agents_runs_only(tmp_path):
     path.write_text(text.replace(header, "agent_settings = { sac = 1 }\n\n"))
     with pytest.raises(ValueError, match=r"agent_settings\.sac must be a table, got 1"):
         load_suite(path)
+    path.write_text(text.replace("gradient_steps = 2", "gradient_steps = 2\nsteps = 50"))
+    with pytest.raises(ValueError, match=r"agent_settings\.lcer-rm sets steps, which the whole"):
+        load_suite(path)
 
 
 def test_bad_suite_settings_fail_before_any_run_with_one_line(tmp_path):

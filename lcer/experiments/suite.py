@@ -51,6 +51,7 @@ TOP_KEYS = {
     "scale",
 }
 SCALE_KEYS = {"steps", "checkpoints", "settings", "agents"}
+SUITE_WIDE = {"steps", "seed", "count_warmup"}  # one value per results folder, never per agent
 SUITE_FILE = "suite.json"
 SUITE_LOCK = ".suite.lock"
 
@@ -254,6 +255,12 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
             )
         if not isinstance(own, dict):
             raise ValueError(f"{where}: agent_settings.{agent} must be a table, got {own!r}")
+        whole = sorted(set(own) & SUITE_WIDE)
+        if whole:
+            raise ValueError(
+                f"{where}: agent_settings.{agent} sets {', '.join(whole)}, which the whole "
+                "suite shares (the scale's steps, the seeds, the folder's protocol)"
+            )
     return Suite(
         name=name,
         envs=envs,
