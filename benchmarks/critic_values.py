@@ -30,17 +30,14 @@ import numpy as np
 def learner_kind(model: Any) -> str:
     """'sbx-sac', 'sbx-td3', 'sbx-crossq', 'sbx-tqc' or 'sb3-sac'; a clear error otherwise."""
     import sbx
-
-    # CrossQ and TQC do not subclass sbx.SAC, but check them first all the same
-    for kind, cls in (("sbx-crossq", sbx.CrossQ), ("sbx-tqc", sbx.TQC), ("sbx-td3", sbx.TD3)):
-        if isinstance(model, cls):
-            return kind
-    if isinstance(model, sbx.SAC):
-        return "sbx-sac"
     from stable_baselines3 import SAC
 
-    if isinstance(model, SAC):
-        return "sb3-sac"
+    # isinstance: DroQ is sbx.SAC, and lcer's PER agents subclass SBX's and SB3's SAC
+    kinds = {sbx.SAC: "sbx-sac", sbx.TD3: "sbx-td3", sbx.CrossQ: "sbx-crossq"}
+    kinds.update({sbx.TQC: "sbx-tqc", SAC: "sb3-sac"})
+    for cls, kind in kinds.items():
+        if isinstance(model, cls):
+            return kind
     raise ValueError(
         f"no critic reading for {type(model).__module__}.{type(model).__name__}: supported are "
         "SBX's SAC (and DroQ), TD3, CrossQ and TQC, and SB3's SAC"
@@ -113,6 +110,16 @@ def _loss_and_norm(loss: Any, params: Any) -> tuple[float, float]:
     return float(value), float(norm)
 
 
+def _twin_critic_mse(qf: Any, obs: Any, actions: Any, target: Any, dropout_key: Any) -> Any:
+    """½ Σ_critics mean(δ²) against a fixed ``target``: SAC's, DroQ's and TD3's critic loss."""
+
+    def loss(params: Any) -> Any:
+        q = qf.apply_fn(params, obs, actions, rngs={"dropout": dropout_key})
+        return 0.5 * ((target - q) ** 2).mean(axis=1).sum()
+
+    return _loss_and_norm(loss, qf.params)
+
+
 def _sbx_sac(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tuple[float, float]:
     import jax
     import jax.numpy as jnp
@@ -126,12 +133,7 @@ def _sbx_sac(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tupl
     target = rewards[:, None] + (1 - dones[:, None]) * gamma * (
         jnp.min(next_q, axis=0) - alpha * dist.log_prob(next_actions)[:, None]
     )
-
-    def loss(params: Any) -> Any:
-        q = qf.apply_fn(params, obs, actions, rngs={"dropout": dropout_current})
-        return 0.5 * ((target - q) ** 2).mean(axis=1).sum()
-
-    return _loss_and_norm(loss, qf.params)
+    return _twin_critic_mse(qf, obs, actions, target, dropout_current)
 
 
 def _sbx_td3(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tuple[float, float]:
@@ -145,12 +147,7 @@ def _sbx_td3(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tupl
     next_actions = jnp.clip(actor.apply_fn(actor.target_params, next_obs) + noise, -1.0, 1.0)
     next_q = qf.apply_fn(qf.target_params, next_obs, next_actions, rngs={"dropout": dropout_target})
     target = rewards[:, None] + (1 - dones[:, None]) * gamma * jnp.min(next_q, axis=0)
-
-    def loss(params: Any) -> Any:
-        q = qf.apply_fn(params, obs, actions, rngs={"dropout": dropout_current})
-        return 0.5 * ((target - q) ** 2).mean(axis=1).sum()
-
-    return _loss_and_norm(loss, qf.params)
+    return _twin_critic_mse(qf, obs, actions, target, dropout_current)
 
 
 def _sbx_crossq(model, obs, actions, next_obs, rewards, dones, gamma, seed) -> tuple[float, float]:

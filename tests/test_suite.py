@@ -404,6 +404,14 @@ def test_bad_suite_settings_fail_before_any_run_with_one_line(tmp_path):
         load_suite(path).check("quick")
 
 
+# diagnostic suite: (the thesis suite whose first cells it reruns, its agents, the one setting)
+ONE_SETTING_SUITES = {
+    "ant-mixup-reward": ("locomotion-ant-walker", ["lcer-rm"], ("mixup_reward", "action-cost")),
+    "hopper-insert-episode": ("locomotion-hopper", ["sac-utd20", "lcer-rm"], ("insert", "episode")),
+    "hopper-per-refresh": ("locomotion-hopper", ["per-utd20"], ("per_refresh", "step")),
+}
+
+
 def test_the_shipped_suites_follow_the_thesis_tables():
     names = builtin_suites()
     assert names == sorted(
@@ -429,13 +437,8 @@ def test_the_shipped_suites_follow_the_thesis_tables():
         assert suite.seeds == [0, 1, 2] or suite.kind == "compute-time"
         # gymnasium-robotics' hand tasks are other tasks, and the thesis tests SAC only:
         # extra suites, no thesis table
-        # and the action-cost mixup is not the thesis, nor the insertion measurement's pair
-        extra = name.endswith("-mujoco") or name in (
-            "beyond-sac",
-            "ant-mixup-reward",
-            "hopper-insert-episode",
-            "hopper-per-refresh",
-        )
+        # and the one-setting diagnostic suites change what the thesis did
+        extra = name.endswith("-mujoco") or name == "beyond-sac" or name in ONE_SETTING_SUITES
         assert (suite.table == "") == extra, name
         for env in suite.envs if suite.table else []:
             assert suite.scale("thesis")["checkpoints"] == thesis_checkpoints(suite.table, env)
@@ -450,24 +453,14 @@ def test_the_shipped_suites_follow_the_thesis_tables():
             order = [job.agent for job in suite.jobs("first") if job.seed == 0]
             assert order[:2] == ["droq/sac", "droq/lcer-rm"]  # a learner's UTD 20: early
             assert order[-2:] == ["crossq/sac", "crossq/lcer-rm"]  # its UTD 1: the cheapest
-        if name == "ant-mixup-reward":  # beside locomotion-ant-walker's faithful lcer-rm
-            faithful = load_suite("locomotion-ant-walker").scale("first")
+        if name in ONE_SETTING_SUITES:  # a thesis suite's first cells, one setting changed
+            counterpart, agents, (setting, value) = ONE_SETTING_SUITES[name]
+            first = load_suite(counterpart).scale("first")
             for key in ("steps", "checkpoints"):
-                assert suite.scale("first")[key] == faithful[key]
-            assert "lcer-rm" in faithful["agents"] and suite.agents == ["lcer-rm"]
-            assert [j.overrides["mixup_reward"] for j in suite.jobs("first")] == ["action-cost"] * 3
-        if name == "hopper-insert-episode":  # beside locomotion-hopper's step-by-step pair
-            hopper = load_suite("locomotion-hopper").scale("first")
-            for key in ("steps", "checkpoints"):
-                assert suite.scale("first")[key] == hopper[key]
-            assert set(suite.agents) == {"sac-utd20", "lcer-rm"} <= set(hopper["agents"])
-            assert {j.overrides["insert"] for j in suite.jobs("first")} == {"episode"}
-        if name == "hopper-per-refresh":  # beside locomotion-hopper's per-call PER-UTD20
-            hopper = load_suite("locomotion-hopper").scale("first")
-            for key in ("steps", "checkpoints"):
-                assert suite.scale("first")[key] == hopper[key]
-            assert suite.agents == ["per-utd20"] and "per-utd20" in hopper["agents"]
-            assert {j.overrides["per_refresh"] for j in suite.jobs("first")} == {"step"}
+                assert suite.scale("first")[key] == first[key], name
+            assert suite.agents == agents and set(agents) <= set(first["agents"]), name
+            overrides = [j.overrides[setting] for j in suite.jobs("first")]
+            assert overrides == [value] * 3 * len(agents), name
         if name.startswith("locomotion-") and name != "locomotion-ip":
             first = suite.scale("first")  # the thesis' first checkpoint as the budget
             assert first["steps"] == suite.scale("thesis")["checkpoints"][0], name
