@@ -42,10 +42,12 @@ def test_sizes_and_episode_lengths(env_id):
 
 
 def _goals(env_id, n=400):
+    """Goals of ``n`` episodes: one seeded reset, then unseeded ones (a seeded reset rebuilds
+    the simulation, 0.14 s; the goal draws continue the same generator either way)."""
     env = make_env(env_id)
     goals, tips = [], []
-    for seed in range(n):
-        obs, _ = env.reset(seed=seed)
+    for episode in range(n):
+        obs, _ = env.reset(seed=0 if episode == 0 else None)
         goals.append(obs["desired_goal"])
         tips.append(obs["achieved_goal"])
     env.close()
