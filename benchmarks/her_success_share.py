@@ -1,10 +1,11 @@
 """How often a goal buffer's training samples are successes, stored against synthesized.
 
 A sparse goal task rewards 0 only when the achieved goal lies within the task's threshold of
-the desired one (ShadowHand: 0.01 over 15 coordinates), and a HER buffer holds those
-successes mostly as relabeled copies whose goal is the achieved goal itself. A mixup sample's
-reward is recomputed from its interpolated ``achieved_goal'`` and ``desired_goal``: if the
-interpolation moves them apart, the success labels the agent learns from are lost. This fills
+the desired one (ShadowHand: 3 cm over the 15-vector; FetchReach: 5 cm), and a HER buffer
+holds those successes mostly as relabeled copies whose goal is the achieved goal itself. A
+mixup sample's reward is recomputed from its interpolated ``achieved_goal'`` and
+``desired_goal``: an interpolation that moves them apart loses success labels, one that pulls
+them together (LCER-CC's, towards a cluster mean) makes new ones. This fills
 each HER mixup buffer with the same episodes (a uniform-random policy, the relabeling drawn
 from the same seed), draws the same slots from each, and prints the share of successes among
 the stored transitions at those slots (what a uniform HER buffer trains on) and among the
