@@ -3,8 +3,11 @@ signal set-up of the interrupt tests' child processes."""
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import signal
+import tempfile
 
 import numpy as np
 import pytest
@@ -30,6 +33,23 @@ def _pin_parallel_worker() -> None:
 
 
 _pin_parallel_worker()
+
+
+def _share_jax_compilations() -> None:
+    """One persistent JAX compilation cache for this test session, its pytest-xdist workers
+    and the ``lcer`` processes the tests start: most training tests compile the same tiny
+    SBX updates, and a cache hit loads in milliseconds what takes 3-9 s to compile. The folder
+    is new for each session (made by the first process, inherited by the workers through the
+    environment) and removed with it, so no test leans on what an earlier session left."""
+    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return
+    folder = tempfile.mkdtemp(prefix="lcer-tests-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
+    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+
+
+_share_jax_compilations()  # before any test module imports JAX
 
 # the modules whose tests train several runs or start subprocesses, a minute or more each:
 # under pytest-xdist they go first, so that no worker is left with one of them at the end

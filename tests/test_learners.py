@@ -75,10 +75,10 @@ def test_the_learner_trains_on_the_lcer_buffers_synthetic_samples(algo, framewor
         env,
         learning_starts=100,
         batch_size=32,
-        gradient_steps=2,
+        gradient_steps=max(2, LEARNERS[algo].kwargs.get("policy_delay", 1)),  # one compile
         replay_buffer_class=RecordingLCER,
         replay_buffer_kwargs={"variant": "rm", "n_clusters": 4, "termination_fn": FLAT},
-        policy_kwargs={"net_arch": [16, 16]} if algo != "crossq" else None,
+        policy_kwargs={"net_arch": [16, 16]},
         seed=3,
     )
     model.learn(300)
@@ -177,13 +177,17 @@ GOAL_PAIRS = [
 
 @pytest.mark.parametrize("algo,framework", GOAL_PAIRS)
 def test_her_lcer_trains_under_every_learner_with_dict_observations(tmp_path, algo, framework):
-    settings = {**TINY_RUN, "gradient_steps": 2, "train_every": "step"}
+    # SBX's jitted update takes (updates so far + 1) mod policy delay as a static argument, so
+    # each new offset compiles it again; a multiple of the delay per call keeps one offset
+    # (DroQ's delay of 20 at 2 steps a call compiled it 10 times: 90 s of this test)
+    steps_per_call = max(2, LEARNERS[algo].kwargs.get("policy_delay", 1))
+    settings = {**TINY_RUN, "gradient_steps": steps_per_call, "train_every": "step"}
     result = train(
         "FetchReach-v4", "her-lcer-rm", steps=100, out=tmp_path, progress=False,
         framework=framework, algo=algo, **settings,
     )  # fmt: skip
     (row,) = result.rows
-    assert row["gradient_steps"] == 2 * 99 and row["cluster_updates"] > 0
+    assert row["gradient_steps"] == steps_per_call * 99 and row["cluster_updates"] > 0
     assert 0 <= row["eval_success_rate"] <= 1
 
 
