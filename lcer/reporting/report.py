@@ -168,7 +168,8 @@ def _run_times(records: list[RunRecord]) -> list[str]:
         "",
         "Wall time of the run so far (training, evaluation and checkpoints; each run on one "
         "core), and the share of it spent in the cluster update (LCER's k-means, NMER's "
-        "neighbour search, MBPO's model fits and rollouts).",
+        "neighbour search, MBPO's model fits: Table 5.11's 'fit dynamics model', without "
+        "MBPO's rollouts).",
         "",
         "| env | agent | seed | steps | gradient steps | wall time: h | per 1k steps: min "
         "| cluster update: s | cluster update share |",
