@@ -82,6 +82,9 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
         assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0
     if agent == "mbpo":  # model fits at env steps 200, 300 and 400 (after the warm-up), timed
         assert rows[-1]["cluster_updates"] == 3 and rows[-1]["cluster_update_time_s"] > 0
+        assert _tensorboard_tags(run.tensorboard_dir) >= {
+            "mbpo/fit_time_s", "mbpo/rollout_time_s", "mbpo/rollout_time_total_s"
+        }  # fmt: skip
     if agent.startswith("lcer") or agent == "nmer":
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2

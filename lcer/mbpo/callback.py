@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import time
 from typing import cast
 
 import numpy as np
@@ -27,6 +28,7 @@ class MBPOCallback(BaseCallback):
             raise ValueError(f"start_after must be at least 2, got {start_after}")
         self.start_after = start_after
         self.fit_time_total = 0.0
+        self.rollout_time_total = 0.0  # this process's; not in Table 5.11's fit time
 
     def _on_training_start(self) -> None:
         if not isinstance(self.model.replay_buffer, ModelRolloutMixin):
@@ -57,10 +59,15 @@ class MBPOCallback(BaseCallback):
         return self.model.policy.scale_action(action)
 
     def update(self, buffer: ModelRolloutMixin) -> None:
+        start = time.perf_counter()
         result = buffer.model_update(self.rollout_policy, self.num_timesteps)
+        rollout_seconds = max(0.0, time.perf_counter() - start - result.seconds)
         self.fit_time_total += result.seconds
+        self.rollout_time_total += rollout_seconds
         self.logger.record("mbpo/validation_mse", result.validation_mse)
         self.logger.record("mbpo/fit_time_s", result.seconds)
+        self.logger.record("mbpo/rollout_time_s", rollout_seconds)
+        self.logger.record("mbpo/rollout_time_total_s", self.rollout_time_total)
         self.logger.record("mbpo/fit_epochs", result.epochs)
         self.logger.record("mbpo/rollout_length", buffer.rollout_length)
         self.logger.record("mbpo/virtual_transitions", buffer.pool.size)
