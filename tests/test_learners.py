@@ -36,6 +36,14 @@ PAIRS = [
 ]
 
 
+def steps_per_call(algo):
+    """Gradient steps per call that keep SBX's update to one compile: its jitted update takes
+    (updates so far + 1) mod policy delay as a static argument, so each new offset compiles it
+    again; a multiple of the delay keeps one (DroQ's delay of 20 at 2 steps a call compiled it
+    10 times: 90 s of the HER test)."""
+    return max(2, LEARNERS[algo].kwargs.get("policy_delay", 1))
+
+
 @pytest.mark.parametrize("algo,agent,framework", PAIRS)
 def test_every_supported_pair_learns_300_steps(tmp_path, algo, agent, framework):
     settings = {**TINY_RUN, "eval_every": 300, "checkpoint_every": 300}
@@ -75,7 +83,7 @@ def test_the_learner_trains_on_the_lcer_buffers_synthetic_samples(algo, framewor
         env,
         learning_starts=100,
         batch_size=32,
-        gradient_steps=max(2, LEARNERS[algo].kwargs.get("policy_delay", 1)),  # one compile
+        gradient_steps=steps_per_call(algo),
         replay_buffer_class=RecordingLCER,
         replay_buffer_kwargs={"variant": "rm", "n_clusters": 4, "termination_fn": FLAT},
         policy_kwargs={"net_arch": [16, 16]},
@@ -177,17 +185,14 @@ GOAL_PAIRS = [
 
 @pytest.mark.parametrize("algo,framework", GOAL_PAIRS)
 def test_her_lcer_trains_under_every_learner_with_dict_observations(tmp_path, algo, framework):
-    # SBX's jitted update takes (updates so far + 1) mod policy delay as a static argument, so
-    # each new offset compiles it again; a multiple of the delay per call keeps one offset
-    # (DroQ's delay of 20 at 2 steps a call compiled it 10 times: 90 s of this test)
-    steps_per_call = max(2, LEARNERS[algo].kwargs.get("policy_delay", 1))
-    settings = {**TINY_RUN, "gradient_steps": steps_per_call, "train_every": "step"}
+    per_call = steps_per_call(algo)
+    settings = {**TINY_RUN, "gradient_steps": per_call, "train_every": "step"}
     result = train(
         "FetchReach-v4", "her-lcer-rm", steps=100, out=tmp_path, progress=False,
         framework=framework, algo=algo, **settings,
     )  # fmt: skip
     (row,) = result.rows
-    assert row["gradient_steps"] == steps_per_call * 99 and row["cluster_updates"] > 0
+    assert row["gradient_steps"] == per_call * 99 and row["cluster_updates"] > 0
     assert 0 <= row["eval_success_rate"] <= 1
 
 
