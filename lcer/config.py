@@ -14,12 +14,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from lcer.buffers.episodic import INSERT_MODES
-from lcer.buffers.finite import NONFINITE_POLICIES
-from lcer.buffers.per import PRIORITY_REFRESH
 from lcer.envs import check_env_id
 from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
-from lcer.normalization import GOAL_STATISTICS
+from lcer.options import GOAL_STATISTICS, INSERT_MODES, NONFINITE_POLICIES, PRIORITY_REFRESH
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
 MIXUP_REWARDS = ("faithful", "action-cost")

@@ -18,7 +18,7 @@ from typing import Any
 
 from stable_baselines3.common.vec_env import VecNormalize
 
-GOAL_STATISTICS = ("shared", "per-key")
+from lcer.options import GOAL_STATISTICS
 
 
 class SharedGoalVecNormalize(VecNormalize):

@@ -60,6 +60,11 @@ class CheckpointWriteError(OSError):
     """A checkpoint could not be written (disk full, ...); the previous one is untouched."""
 
 
+def default_run_name(env: str, label: str, seed: int) -> str:
+    """``Hopper-v5_lcer-rm_s0``; under another learner ``Hopper-v5_crossq+lcer-rm_s0``."""
+    return f"{env}_{label.lower().replace('/', '+')}_s{seed}"
+
+
 class RunDirectory:
     """Reads and writes one run's files; knows nothing about training."""
 

@@ -25,7 +25,7 @@ from lcer.evaluation import episode_seeds, evaluate
 from lcer.exact_resume import RESUME_STATE, EpisodeRecorder, capture, restore
 from lcer.learners import LEARNERS
 from lcer.registry import load
-from lcer.rundir import SAFETY_CHECKPOINT_MINUTES, VEC_NORMALIZE, RunDirectory
+from lcer.rundir import SAFETY_CHECKPOINT_MINUTES, VEC_NORMALIZE, RunDirectory, default_run_name
 from lcer.signals import StopRequest, stop_at_a_safe_point
 from lcer.termination import never_terminates, termination_fn_for
 
@@ -36,11 +36,6 @@ class TrainResult:
     rows: list[dict[str, float]]
     resumed_from: int | None = None  # step of the checkpoint a resume started from
     already_finished: bool = False
-
-
-def default_run_name(env: str, label: str, seed: int) -> str:
-    """``Hopper-v5_lcer-rm_s0``; under another learner ``Hopper-v5_crossq+lcer-rm_s0``."""
-    return f"{env}_{label.lower().replace('/', '+')}_s{seed}"
 
 
 def prepare_run(

@@ -14,11 +14,10 @@ from lcer.envs import make_env
 from lcer.learners import LEARNERS, learner_table, split_run_label
 from lcer.presets import env_preset
 from lcer.registry import METHODS, load
-from lcer.rundir import RunDirectory
+from lcer.rundir import RunDirectory, default_run_name
 from lcer.training import (
     build_model,
     check_runnable,
-    default_run_name,
     learner_arguments,
     train,
 )

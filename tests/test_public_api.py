@@ -1,5 +1,6 @@
 """The public API: every buffer, agent class and entry point a user needs comes from
-``lcer``; importing it stays light (no JAX until an SBX agent class is asked for)."""
+``lcer``; importing it stays light (nothing heavy until a name is asked for), and so does the
+command line where it needs no learner."""
 
 import subprocess
 import sys
@@ -29,6 +30,44 @@ def test_the_lazy_names_load_on_first_use_and_only_then_import_jax():
         "assert 'jax' in sys.modules and PERSAC.__name__ == 'PERSAC'"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+HEAVY = ("torch", "stable_baselines3", "sklearn", "jax", "sbx", "matplotlib")
+
+
+def _heavy_modules_after(code: str) -> list[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", f"{code}\nimport sys; print(' '.join(sorted(sys.modules)))"],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout.split()
+    return [name for name in HEAVY if name in out]
+
+
+def test_each_public_name_comes_from_its_module_and_is_listed_by_dir():
+    import importlib
+
+    for name, home in lcer._HOMES.items():
+        assert getattr(lcer, name) is getattr(importlib.import_module(home), name), name
+    assert set(lcer.__all__) <= set(dir(lcer))
+
+
+def test_import_lcer_and_the_commands_that_train_nothing_load_no_learner_library(tmp_path):
+    assert _heavy_modules_after("import lcer") == []
+    # --help, every usage error, `suite status` and `suite list` (`report` loads matplotlib
+    # when it draws, not before)
+    code = (
+        "import lcer.cli, lcer.config, lcer.experiments.suite, lcer.experiments.status, "
+        "lcer.reporting.report\n"
+        "from lcer.cli import main\n"
+        "main(['suite', 'status', 'locomotion-hopper', '--scale', 'first', "
+        f"'--out', {str(tmp_path)!r}])\n"
+        "from lcer.config import resolve_config\n"
+        "resolve_config('Hopper-v5', 'lcer-rm', {}, None)"
+    )
+    assert _heavy_modules_after(code) == []
 
 
 def test_an_unknown_name_is_an_attribute_error():

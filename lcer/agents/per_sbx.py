@@ -23,7 +23,8 @@ import numpy as np
 from sbx import SAC
 from sbx.common.type_aliases import ReplayBufferSamplesNp
 
-from lcer.buffers.per import PRIORITY_REFRESH, PrioritizedReplayBuffer
+from lcer.buffers.per import PrioritizedReplayBuffer
+from lcer.options import PRIORITY_REFRESH
 
 
 class PERSAC(SAC):

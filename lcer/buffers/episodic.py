@@ -24,7 +24,6 @@ import numpy as np
 from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 
 PREFIX = "EpisodeEnd"
-INSERT_MODES = ("step", "episode")
 
 
 class EpisodeEndInsertMixin:
@@ -148,4 +147,4 @@ def __getattr__(name: str) -> type:
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-__all__ = ["INSERT_MODES", "EpisodeEndInsertMixin", "episode_end_insert"]
+__all__ = ["EpisodeEndInsertMixin", "episode_end_insert"]

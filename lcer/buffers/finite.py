@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from stable_baselines3.common.buffers import ReplayBuffer
 
-NONFINITE_POLICIES = ("raise", "skip")
+from lcer.options import NONFINITE_POLICIES
 
 
 class NonFiniteTransitionError(ValueError):
@@ -151,7 +151,6 @@ class FiniteReplayBuffer(FiniteInputMixin, ReplayBuffer):
 
 
 __all__ = [
-    "NONFINITE_POLICIES",
     "FiniteHerMixin",
     "FiniteInputMixin",
     "FiniteReplayBuffer",

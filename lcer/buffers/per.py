@@ -24,9 +24,6 @@ from stable_baselines3.common.vec_env import VecNormalize
 from lcer.buffers.finite import FiniteInputMixin, check_policy
 from lcer.seeding import buffer_seed
 
-# when a PER agent writes |δ| back (lcer.agents.per_sbx): after each training call or each step
-PRIORITY_REFRESH = ("call", "step")
-
 
 class SumTree:
     """A binary tree of sums (and minima) over ``capacity`` leaves, in flat arrays.

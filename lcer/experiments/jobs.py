@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from lcer.registry import COMPUTE_TIME_METHODS
+from lcer.rundir import default_run_name
 
 if TYPE_CHECKING:
     from lcer.config import RunConfig
@@ -37,8 +38,6 @@ class Job(ABC):
 
     @property
     def name(self) -> str:
-        from lcer.training import default_run_name
-
         return default_run_name(self.env, self.agent, self.seed)
 
     @abstractmethod
