@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from lcer.config import add_config_arguments, overrides_from_args
+from lcer.config import add_config_arguments, overrides_from_args, resolve_config
 from lcer.reporting.archive import CARRY_LIMIT_MIB
 from lcer.rundir import SAFETY_CHECKPOINT_MINUTES
 
@@ -197,19 +197,25 @@ def build_parser() -> OneLineParser:
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Set-up errors (flags, config file, env id, run dir) are usage errors; the run is not."""
-    from lcer.training import open_run, prepare_run, run_training
-
     overrides = overrides_from_args(args, skip=("env", "agent"))
     if not args.checkpoint_minutes >= 0:  # also NaN
         parser.error(f"--checkpoint-minutes must be >= 0, got {args.checkpoint_minutes!r}")
+    if args.resume:
+        if args.env or args.agent or args.config or overrides:
+            parser.error("--resume continues a run with its stored config; give no settings")
+    elif not args.env or not args.agent:
+        parser.error("--env and --agent are required (or --resume RUN_DIR)")
+    else:
+        try:  # the settings' errors, before lcer.training loads the learner libraries (3 s)
+            resolve_config(args.env, args.agent, overrides, args.config)
+        except ValueError as exc:
+            parser.error(str(exc))
+    from lcer.training import open_run, prepare_run, run_training
+
     try:
         if args.resume:
-            if args.env or args.agent or args.config or overrides:
-                parser.error("--resume continues a run with its stored config; give no settings")
             config, run = open_run(args.resume)
         else:
-            if not args.env or not args.agent:
-                parser.error("--env and --agent are required (or --resume RUN_DIR)")
             config, run = prepare_run(
                 args.env,
                 args.agent,

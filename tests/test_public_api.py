@@ -56,8 +56,8 @@ def test_each_public_name_comes_from_its_module_and_is_listed_by_dir():
 
 def test_import_lcer_and_the_commands_that_train_nothing_load_no_learner_library(tmp_path):
     assert _heavy_modules_after("import lcer") == []
-    # --help, every usage error, `suite status` and `suite list` (`report` loads matplotlib
-    # when it draws, not before)
+    # --help, `suite status`, a resolved config and `train`'s errors in its settings (`report`
+    # loads matplotlib when it draws, not before)
     code = (
         "import lcer.cli, lcer.config, lcer.experiments.suite, lcer.experiments.status, "
         "lcer.reporting.report\n"
@@ -65,7 +65,18 @@ def test_import_lcer_and_the_commands_that_train_nothing_load_no_learner_library
         "main(['suite', 'status', 'locomotion-hopper', '--scale', 'first', "
         f"'--out', {str(tmp_path)!r}])\n"
         "from lcer.config import resolve_config\n"
-        "resolve_config('Hopper-v5', 'lcer-rm', {}, None)"
+        "resolve_config('Hopper-v5', 'lcer-rm', {}, None)\n"
+        "import contextlib, io\n"
+        "for argv in (['train', '--env', 'Hoper-v5', '--agent', 'sac'], "
+        "['train', '--env', 'Hopper-v5', '--agent', 'lcer-xx'], "
+        "['train', '--env', 'Hopper-v5', '--agent', 'sac', '--steps', '-1']):\n"
+        "    with contextlib.redirect_stderr(io.StringIO()) as err:\n"
+        "        try:\n"
+        "            main(argv)\n"
+        "        except SystemExit as stop:\n"
+        "            assert stop.code == 2 and 'error' in err.getvalue(), argv\n"
+        "        else:\n"
+        "            raise AssertionError(argv)"
     )
     assert _heavy_modules_after(code) == []
 
