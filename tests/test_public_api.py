@@ -54,6 +54,26 @@ def test_each_public_name_comes_from_its_module_and_is_listed_by_dir():
     assert set(lcer.__all__) <= set(dir(lcer))
 
 
+def test_the_type_checkers_imports_name_every_lazy_export():
+    """``_HOMES`` and the ``TYPE_CHECKING`` block list the same names (mypy checks neither
+    against the other)."""
+    import ast
+    import inspect
+
+    tree = ast.parse(inspect.getsource(lcer))
+    block = next(
+        n for n in tree.body if isinstance(n, ast.If) and "TYPE_CHECKING" in ast.unparse(n.test)
+    )
+    typed = {
+        (alias.name, node.module)
+        for node in block.body
+        if isinstance(node, ast.ImportFrom)
+        for alias in node.names
+    }
+    public = {(name, home) for name, home in lcer._HOMES.items() if name in lcer.__all__}
+    assert typed == public
+
+
 def test_import_lcer_and_the_commands_that_train_nothing_load_no_learner_library(tmp_path):
     assert _heavy_modules_after("import lcer") == []
     # --help, `suite status`, a resolved config and `train`'s errors in its settings (`report`
