@@ -207,23 +207,16 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         parser.error("--env and --agent are required (or --resume RUN_DIR)")
     else:
         try:  # the settings' errors, before lcer.training loads the learner libraries (3 s)
-            resolve_config(args.env, args.agent, overrides, args.config)
+            config = resolve_config(args.env, args.agent, overrides, args.config)
         except ValueError as exc:
             parser.error(str(exc))
-    from lcer.training import open_run, prepare_run, run_training
+    from lcer.training import create_run, open_run, run_training
 
     try:
         if args.resume:
             config, run = open_run(args.resume)
         else:
-            config, run = prepare_run(
-                args.env,
-                args.agent,
-                out=args.out,
-                name=args.name,
-                config_file=args.config,
-                **overrides,
-            )
+            run = create_run(config, out=args.out, name=args.name)
         run.acquire()
     except ValueError as exc:
         parser.error(str(exc))

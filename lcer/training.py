@@ -49,9 +49,16 @@ def prepare_run(
 ) -> tuple[RunConfig, RunDirectory]:
     """Resolve and check everything, then create the run directory (all errors: ValueError)."""
     config = resolve_config(env, agent, overrides, config_file)
+    return config, create_run(config, out=out, name=name)
+
+
+def create_run(
+    config: RunConfig, *, out: str | Path = "runs", name: str | None = None
+) -> RunDirectory:
+    """Check a resolved config against its env and agent, then create its run directory."""
     check_runnable(config)
     path = Path(out) / (name or default_run_name(config.env, config.label, config.seed))
-    return config, RunDirectory.create(path, config)
+    return RunDirectory.create(path, config)
 
 
 def train(
