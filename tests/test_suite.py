@@ -205,7 +205,10 @@ def lock_is_free(run_dir: Path) -> bool:
 @pytest.mark.parametrize("stop", ["Ctrl-C to the group", "SIGTERM to the suite alone"])
 def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, stop):
     suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
+    # seed 0 alone: one finished run and one stopped are all the resume needs (each run is a
+    # fresh process with about 4.5 s of imports; with both seeds a variant took 60 s, now 42)
     command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
+    command += ["--seeds", "0"]
     stderr = (tmp_path / "stderr.txt").open("w")
     process = subprocess.Popen(
         command,
@@ -237,11 +240,11 @@ def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, 
     assert "interrupted; rerun the same command" in stopped
     assert all(lock_is_free(run) for run in out.iterdir() if (run / ".lock").is_file())
     finished = {p.parent.name for p in out.glob("*/state.json")}
-    assert 1 <= len(finished) < 4
+    assert len(finished) == 1
     first = {name: stamp for name, stamp in stamps(out).items() if name in finished}
     rerun = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stderr
-    assert "4 of 4 runs finished" in rerun.stdout
+    assert "2 of 2 runs finished" in rerun.stdout
     assert "not bit for bit" not in rerun.stderr  # stopped workers kept their episodes
     assert {name: stamps(out)[name] for name in finished} == first  # untouched
     for progress in out.glob("*/progress.csv"):
