@@ -577,6 +577,21 @@ def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsy
     assert "4 runs: 1 finished, 1 stopped, 2 pending" in printed
 
 
+def test_suite_status_says_when_no_run_has_a_rate_to_estimate_from(tmp_path, capsys):
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    out.mkdir()
+    assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
+    assert "4 runs: 4 pending; to come: unknown (no run has a measured rate yet)" in (
+        capsys.readouterr().out
+    )
+    _fake_run(out, "InvertedPendulum-v5_sac_s0", {100: 10.0}, checkpoint=100)  # 0.1 s a step
+    assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
+    # the pending sac seed takes the stopped one's rate; the lcer-rm runs have none
+    assert "to come: 0.0 h of one core, plus 2 run(s) without a measured rate" in (
+        capsys.readouterr().out
+    )
+
+
 def test_suite_status_names_each_runs_state_and_the_time_still_to_come(tmp_path, capsys):
     suite, out = tiny_suite(tmp_path), tmp_path / "out"
     env = "InvertedPendulum-v5"

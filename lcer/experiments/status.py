@@ -181,7 +181,9 @@ def format_status(statuses: list[RunStatus]) -> str:
     known = sum(s.remaining_s or 0.0 for s in open_runs)
     unknown = sum(s.remaining_s is None for s in open_runs)
     to_come = f"to come: {known / 3600:.1f} h of one core"
-    if unknown:
+    if unknown and unknown == len(open_runs):  # nothing begun yet: "0.0 h" would mislead
+        to_come = "to come: unknown (no run has a measured rate yet)"
+    elif unknown:
         to_come += f", plus {unknown} run(s) without a measured rate"
     lines.append(f"{len(statuses)} runs: {summary or 'none'}; {to_come}")
     return "\n".join(lines)
