@@ -91,9 +91,12 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
     restore.add_argument("--out", required=True, help="the results folder to fill")
     for command in (run, status):
         command.add_argument(
-            "suite", metavar="NAME|FILE", help="built-in suite name or a suite .toml"
+            "suite",
+            metavar="NAME|FILE|FOLDER",
+            help="built-in suite name, a suite .toml, or a results folder a suite has run "
+            "into (its suite and scale are read from its suite.json)",
         )
-        command.add_argument("--scale", default="quick", help="quick (default), first or thesis")
+        command.add_argument("--scale", help="quick (default), first or thesis")
         command.add_argument("--out", help="results folder (default: results/NAME-SCALE)")
         command.add_argument(
             "--envs",
@@ -310,13 +313,15 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         from lcer.experiments.status import format_status
         from lcer.experiments.suite import suite_status
 
-        statuses = suite_status(args.suite, **_suite_cells(args))
+        cells = _suite_cells(args)  # first: a results folder names the suite
+        statuses = suite_status(args.suite, **cells)
         print(format_status(statuses))
         return 0
+    cells = _suite_cells(args)  # first: a results folder names the suite
     try:
         outcomes = run_suite(
             args.suite,
-            **_suite_cells(args),
+            **cells,
             workers=args.workers,
             cores=args.cores,
             backend=args.backend,
@@ -337,10 +342,28 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
 
 
 def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
-    """The scale, results folder and chosen cells that ``suite run`` and ``status`` share."""
+    """The scale, results folder and chosen cells that ``suite run`` and ``status`` share.
+    A results folder given as the suite stands for the suite, scale and --out it recorded
+    (``args.suite`` becomes the suite's name or file)."""
+    scale, out = args.scale, args.out
+    if Path(args.suite).is_dir():
+        from lcer.experiments.suite import recorded_suite
+
+        folder = Path(args.suite)
+        args.suite, recorded_scale = recorded_suite(folder)
+        if out is not None and Path(out).resolve() != folder.resolve():
+            raise ValueError(
+                f"--out {out!r} and the results folder {str(folder)!r} differ; give one of them"
+            )
+        if scale is not None and scale != recorded_scale:
+            raise ValueError(
+                f"--scale {scale!r}: {str(folder)!r} holds the {recorded_scale!r} scale of "
+                f"suite {args.suite!r}; leave --scale out"
+            )
+        scale, out = recorded_scale, str(folder)
     return {
-        "scale": args.scale,
-        "out": args.out,
+        "scale": scale or "quick",
+        "out": out,
         "agents": args.agents,
         "seeds": args.seeds,
         "envs": args.envs,

@@ -23,6 +23,7 @@ from lcer.experiments.suite import (
     builtin_suites,
     check_same_suite,
     load_suite,
+    recorded_suite,
     run_suite,
     suite_status,
 )
@@ -71,6 +72,9 @@ def test_tiny_suite_runs_locally_and_a_rerun_skips_every_run(tmp_path):
     before = stamps(out)
     again = run_suite(tiny_suite(tmp_path), out=out, workers=2)
     assert all(o.skipped for o in again)
+    assert stamps(out) == before
+    # the results folder alone names its suite and scale: `lcer suite run OUT` resumes it
+    assert cli_main(["suite", "run", str(out)]) == 0
     assert stamps(out) == before
     # a new machine: the report's archive restores every finished run, and nothing retrains
     write_report(out, tmp_path / "report")
@@ -589,6 +593,39 @@ def test_suite_status_says_when_no_run_has_a_rate_to_estimate_from(tmp_path, cap
     # the pending sac seed takes the stopped one's rate; the lcer-rm runs have none
     assert "to come: 0.0 h of one core, plus 2 run(s) without a measured rate" in (
         capsys.readouterr().out
+    )
+
+
+def test_a_results_folder_stands_for_the_suite_and_scale_it_recorded(tmp_path, capsys):
+    suite, out = tiny_suite(tmp_path), tmp_path / "out"
+    _fake_run(out, "InvertedPendulum-v5_sac_s0", {100: 10.0}, checkpoint=100)
+    (out / "suite.json").write_text(load_suite(suite).to_json("quick"))
+    assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
+    by_name = capsys.readouterr().out
+    assert "stopped" in by_name and "3 pending" in by_name
+    assert cli_main(["suite", "status", str(out)]) == 0
+    assert capsys.readouterr().out == by_name
+    assert recorded_suite(out) == (str(suite), "quick")
+    shipped = load_suite("locomotion-hopper")
+    (tmp_path / "hopper").mkdir()
+    (tmp_path / "hopper" / "suite.json").write_text(shipped.to_json("first"))
+    assert recorded_suite(tmp_path / "hopper") == ("locomotion-hopper", "first")
+
+    def refused(argv: list[str]) -> str:
+        with pytest.raises(SystemExit):
+            cli_main(argv)
+        return capsys.readouterr().err
+
+    assert "holds the 'quick' scale of suite" in refused(
+        ["suite", "status", str(out), "--scale", "first"]
+    )
+    assert "differ; give one of them" in refused(
+        ["suite", "run", str(out), "--out", str(tmp_path / "elsewhere")]
+    )
+    assert "a folder without suite.json" in refused(["suite", "status", str(tmp_path)])
+    suite.rename(tmp_path / "moved.toml")
+    assert f"was run from the suite file {str(suite)!r}, which does not exist" in refused(
+        ["suite", "run", str(out)]
     )
 
 

@@ -313,6 +313,33 @@ def _list_of(data: dict[str, Any], key: str, kind: type, where: str) -> list[Any
     return list(value)
 
 
+def recorded_suite(folder: str | Path) -> tuple[str, str]:
+    """The suite (a shipped name or the path of its .toml) and the scale that results
+    ``folder`` was run with, read from its ``suite.json``: so that ``lcer suite run FOLDER``
+    resumes a suite without its name and scale being typed again."""
+    folder = Path(folder)
+    recorded = folder / SUITE_FILE
+    if not recorded.is_file():
+        raise ValueError(
+            f"{str(folder)!r} is a folder without {SUITE_FILE}, so not a suite's results "
+            "folder; give a built-in suite name or a suite .toml"
+        )
+    try:
+        data = json.loads(recorded.read_text(encoding="utf-8"))
+        source, scale = str(data["source"]), str(data["scale"])
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise ValueError(f"{str(recorded)!r} is not a suite record ({exc})") from None
+    shipped = "lcer/suites/"
+    if source.startswith(shipped) and source.endswith(".toml"):
+        return source.removeprefix(shipped).removesuffix(".toml"), scale
+    if not Path(source).is_file():
+        raise ValueError(
+            f"{str(folder)!r} was run from the suite file {source!r}, which does not exist "
+            "(here); give the suite's .toml and --out instead"
+        )
+    return source, scale
+
+
 def check_same_suite(before: dict[str, Any], now: dict[str, Any], out: Path) -> None:
     """A results folder belongs to one suite at one scale; more envs, agents or seeds only
     add runs to it and are allowed (a suite grows as agents are added)."""
