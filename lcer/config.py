@@ -101,10 +101,11 @@ class RunConfig:
         "achieved and desired goals, as HER's reference code; the presets) or 'per-key'",
     )
     per_refresh: str = _own(
-        "call",  # what a run written before this field had
-        "PER under SBX: write priorities back after each training call ('call', "
-        "one jitted loop, SBX's way) or after each gradient step ('step', as SB3 and the "
-        "thesis; slower). SB3's PER always refreshes per step",
+        "call",  # what a run written before this field had; a new PER run gets "step"
+        "PER under SBX: write priorities back after each gradient step ('step', the "
+        "default of the PER agents: as SB3 and the thesis) or after each training call "
+        "('call', one jitted loop, SBX's way; faster, a delay of one call). SB3's PER "
+        "always refreshes per step",
     )
     mixup_reward: str = _own(
         "faithful",  # what a run written before this field had
@@ -237,6 +238,13 @@ def resolve_config(
     if learner_utd:  # for every replay method, so that a pair runs at one schedule
         values["gradient_steps"], values["train_every"] = own.utd, "step"
     values.update(layered)
+    if spec.method.agent_classes:  # PER: the thesis' refresh after every gradient step
+        values.setdefault("per_refresh", "step")
+        if values["per_refresh"] == "call" and values.get("framework", "sbx") == "sb3":
+            raise ValueError(
+                "per_refresh 'call': SB3's PER writes priorities back after every gradient "
+                "step; 'call' is SBX's (--framework sbx)"
+            )
     values.setdefault("termination", env)
     if values.get("checkpoint_every") is None:
         values["checkpoint_every"] = values["eval_every"]

@@ -15,7 +15,7 @@ INSERT_MODES = ("step", "episode")
 NONFINITE_POLICIES = ("raise", "skip")
 
 # ``per_refresh``: when a PER agent writes |δ| back (lcer.agents.per_sbx): after each
-# training call or each gradient step
+# training call (SBX's way) or each gradient step (the thesis'; the PER agents' default)
 PRIORITY_REFRESH = ("call", "step")
 
 # ``goal_statistics``: one running mean/std for both goals or one per key (lcer.normalization)

@@ -415,7 +415,7 @@ def test_bad_suite_settings_fail_before_any_run_with_one_line(tmp_path):
 ONE_SETTING_SUITES = {
     "ant-mixup-reward": ("locomotion-ant-walker", ["lcer-rm"], ("mixup_reward", "action-cost")),
     "hopper-insert-episode": ("locomotion-hopper", ["sac-utd20", "lcer-rm"], ("insert", "episode")),
-    "hopper-per-refresh": ("locomotion-hopper", ["per-utd20"], ("per_refresh", "step")),
+    "hopper-per-refresh": ("locomotion-hopper", ["per-utd20"], ("per_refresh", "call")),
 }
 
 

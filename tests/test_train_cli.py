@@ -53,7 +53,7 @@ def _train(tmp_path, agent, *extra, env="InvertedPendulum-v5", name=None):
         ("sac-nub20", []),
         ("per", []),
         ("per-utd2", ["--framework", "sb3"]),
-        ("per-utd2", ["--per-refresh", "step"]),
+        ("per-utd2", ["--per-refresh", "call"]),
         (
             "mbpo",
             MBPO,
@@ -73,11 +73,14 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
     config = run.config()
     if agent in ("sac-utd2", "per-utd2"):
         assert rows[-1]["gradient_steps"] == 2 * (300 - 1)
-    if "--per-refresh" in extra:  # the run's setting reaches the SBX agent and its save
+    if agent.startswith("per") and "sb3" not in extra:
+        # the run's setting reaches the SBX agent and its save; the thesis' per step unless
+        # asked for SBX's per call
         from lcer.agents.per_sbx import PERSAC
 
-        assert config.per_refresh == "step"
-        assert PERSAC.load(run.final_model_path).priority_refresh == "step"
+        refresh = "call" if "--per-refresh" in extra else "step"
+        assert config.per_refresh == refresh
+        assert PERSAC.load(run.final_model_path).priority_refresh == refresh
     if agent.startswith("per"):  # priorities were written back; the policy plays
         assert main(["enjoy", str(run.path), "--episodes", "1"]) == 0
     if agent == "mbpo":  # model fits at env steps 200, 300 and 400 (after the warm-up), timed
@@ -201,6 +204,10 @@ def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
         (
             ["--env", "Hopper-v5", "--agent", "sac", "--per-refresh", "step"],
             "per_refresh 'step' applies to the PER agents only, not 'sac'",
+        ),
+        (
+            ["--env", "Hopper-v5", "--agent", "per", "--framework", "sb3", "--per-refresh", "call"],
+            "SB3's PER writes priorities back after every gradient step",
         ),
         (["--env", "Pendulum-v1", "--agent", "lcer-rm"], "--termination never"),
         (["--env", "CartPole-v1", "--agent", "sac"], "Discrete action space"),

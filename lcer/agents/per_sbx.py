@@ -3,12 +3,14 @@
 
 Two ways to write priorities back (``priority_refresh``):
 
-- ``"call"`` (default, fast): SBX's way. All ``gradient_steps`` mini-batches of a training
-  call are drawn at once and run in one jitted loop, so a call's samples see the priorities
-  of the end of the previous call, and the |δ| each mini-batch yields (under the critic of
-  its own gradient step) is written back after the call: a delay of at most one call.
-- ``"step"`` (faithful): one draw, one jitted gradient step and one write-back per gradient
-  step, as SB3's PER and the thesis' PyTorch code; it costs a Python round trip per step.
+- ``"step"`` (default, faithful): one draw, one jitted gradient step and one write-back per
+  gradient step, as SB3's PER and the thesis' PyTorch code; it costs a Python round trip per
+  step (about 1.3x the time of a UTD-20 training call, ``benchmarks/per_refresh_cost.py``).
+- ``"call"`` (fast): SBX's way. All ``gradient_steps`` mini-batches of a training call are
+  drawn at once and run in one jitted loop, so a call's samples see the priorities of the
+  end of the previous call, and the |δ| each mini-batch yields (under the critic of its own
+  gradient step) is written back after the call: a delay of at most one call. What it
+  costs PER's return on Hopper-v5 at UTD 20: ``docs/results/locomotion-first-findings.md``.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ class PERSAC(SAC):
     module docstring."""
 
     def __init__(
-        self, *args: Any, priority_refresh: Literal["call", "step"] = "call", **kwargs: Any
+        self, *args: Any, priority_refresh: Literal["call", "step"] = "step", **kwargs: Any
     ) -> None:
         if priority_refresh not in PRIORITY_REFRESH:
             raise ValueError(
