@@ -172,6 +172,31 @@ def test_a_second_copy_of_a_run_in_a_subfolder_is_not_a_second_seed(tmp_path):
     assert "| lcer-rm | " in alone
 
 
+def test_the_report_names_the_settings_a_run_has_beyond_todays_presets(tmp_path):
+    """A diagnostic suite's one changed setting (and a default changed since a run was made)
+    shows in the report; a run made with today's presets and defaults shows none."""
+    from lcer.config import resolve_config
+
+    for agent, overrides in (("per-utd20", {"per_refresh": "call"}), ("sac", {})):
+        config = resolve_config("Hopper-v5", agent, {"steps": 2000, **overrides})
+        run = RunDirectory(tmp_path / "runs" / f"Hopper-v5_{agent}_s0")
+        run.path.mkdir(parents=True)
+        (run.path / "config.json").write_text(config.to_json())
+        run.append_progress({"timesteps": 1000, "eval_mean": 1.0, "wall_time_s": 1.0})
+    (tmp_path / "runs" / "Hopper-v5_nmer_s0" / "config.json").parent.mkdir()
+    (tmp_path / "runs" / "Hopper-v5_nmer_s0" / "config.json").write_text(
+        '{"env": "Nope-v0", "agent": "nmer", "seed": 0}'
+    )
+    RunDirectory(tmp_path / "runs" / "Hopper-v5_nmer_s0").append_progress(
+        {"timesteps": 1000, "eval_mean": 1.0}
+    )
+    assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / "report")]) == 0
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "| Hopper-v5 | per-utd20 | per_refresh = 'call' (today: 'step') |" in text
+    assert "| Hopper-v5 | sac | as today |" in text
+    assert "| Nope-v0 | nmer | not read (no config.json, or it no longer resolves) |" in text
+
+
 def test_a_run_under_another_learner_is_reported_under_its_label(tmp_path):
     path = tmp_path / "Hopper-v5_crossq+lcer-rm_s0"
     path.mkdir()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -157,6 +158,7 @@ def _report_text(
         ]
     if not compute:
         lines += _run_times(records)
+        lines += _settings_section(records)
     lines += ["## Versions", "", VERSION_NOTE, ""]
     return "\n".join(lines)
 
@@ -191,6 +193,66 @@ def _run_times(records: list[RunRecord]) -> list[str]:
             cell(update / wall, f"{100 * update / wall:.1f}%"),
         ]
         lines.append(f"| {r.env} | {r.agent} | {r.seed} | {steps} | {' | '.join(cells)} |")
+    return [*lines, ""]
+
+
+# what a run's budget, seed and bookkeeping are, not what it trains with
+_NOT_SETTINGS = frozenset({"steps", "seed", "count_warmup", "framework"})
+
+
+def settings_beside_today(config_path: Path) -> list[str] | None:
+    """``key = value (today: default)`` for every setting of a stored run that differs from
+    what ``lcer train`` resolves today for its env, agent, framework, budget and protocol
+    (presets and defaults): what a suite or a flag changed, or a default changed since.
+    ``None`` where the config cannot be read or no longer resolves."""
+    from lcer.config import RESUME_MAY_DIFFER, RunConfig, resolve_config
+
+    try:
+        stored = RunConfig.from_json_file(config_path)
+        today = resolve_config(
+            stored.env,
+            stored.label,
+            {key: getattr(stored, key) for key in sorted(_NOT_SETTINGS)},
+        )
+    except (OSError, TypeError, ValueError):
+        return None
+    skip = RESUME_MAY_DIFFER | _NOT_SETTINGS
+    mine, theirs = dataclasses.asdict(stored), dataclasses.asdict(today)
+    return [
+        f"{key} = {mine[key]!r} (today: {theirs[key]!r})"
+        for key in mine
+        # None: a setting the stored config does not record (written before it existed)
+        if key not in skip and mine[key] is not None and mine[key] != theirs.get(key)
+    ]
+
+
+def _settings_section(records: list[RunRecord]) -> list[str]:
+    """Per agent, the settings its runs were made with beyond today's presets and defaults,
+    so that a report says what a diagnostic suite changed and what an older run lacked."""
+    by_agent: dict[tuple[str, str], set[str]] = {}
+    unread: set[tuple[str, str]] = set()
+    for r in records:
+        if r.kind != "training":
+            continue
+        found = settings_beside_today(r.path / "config.json")
+        if found is None:
+            unread.add((r.env, r.agent))
+        else:
+            by_agent.setdefault((r.env, r.agent), set()).update(found)
+    lines = [
+        "## Settings",
+        "",
+        "Each agent's settings that differ from what `lcer train --env ENV --agent AGENT` "
+        "chooses today (its presets and defaults, at the run's budget and protocol): what "
+        "the suite or a flag changed, or a default changed since the run was made.",
+        "",
+        "| env | agent | settings |",
+        "|---|---|---|",
+    ]
+    for (env, agent), changed in sorted(by_agent.items()):
+        lines.append(f"| {env} | {agent} | {'; '.join(sorted(changed)) or 'as today'} |")
+    for env, agent in sorted(unread - set(by_agent)):
+        lines.append(f"| {env} | {agent} | not read (no config.json, or it no longer resolves) |")
     return [*lines, ""]
 
 
