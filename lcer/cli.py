@@ -345,11 +345,12 @@ def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
     """The scale, results folder and chosen cells that ``suite run`` and ``status`` share.
     A results folder given as the suite stands for the suite, scale and --out it recorded
     (``args.suite`` becomes the suite's name or file)."""
-    scale, out = args.scale, args.out
-    if Path(args.suite).is_dir():
-        from lcer.experiments.suite import recorded_suite
+    from lcer.experiments.suite import SUITE_FILE, builtin_suites, recorded_suite
 
-        folder = Path(args.suite)
+    scale, out = args.scale, args.out
+    folder = Path(args.suite)
+    # a folder named like a built-in suite is that suite unless a suite has run into it
+    if folder.is_dir() and ((folder / SUITE_FILE).is_file() or args.suite not in builtin_suites()):
         args.suite, recorded_scale = recorded_suite(folder)
         if out is not None and Path(out).resolve() != folder.resolve():
             raise ValueError(

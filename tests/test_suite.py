@@ -623,6 +623,15 @@ def test_a_results_folder_stands_for_the_suite_and_scale_it_recorded(tmp_path, c
         ["suite", "run", str(out), "--out", str(tmp_path / "elsewhere")]
     )
     assert "a folder without suite.json" in refused(["suite", "status", str(tmp_path)])
+    (tmp_path / "locomotion-ip").mkdir()  # a bare folder named like a built-in suite
+    cwd = Path.cwd()
+    os.chdir(tmp_path)
+    try:
+        assert "results folder 'results/locomotion-ip-quick' does not exist" in refused(
+            ["suite", "status", "locomotion-ip"]
+        )
+    finally:
+        os.chdir(cwd)
     suite.rename(tmp_path / "moved.toml")
     assert f"was run from the suite file {str(suite)!r}, which does not exist" in refused(
         ["suite", "run", str(out)]

@@ -195,7 +195,7 @@ def builtin_suites() -> list[str]:
 def load_suite(name_or_file: str | Path) -> Suite:
     """A shipped suite by name (``locomotion-ip``) or a user's TOML file."""
     path = Path(name_or_file)
-    if path.suffix == ".toml" or path.exists():
+    if path.suffix == ".toml" or path.is_file():  # a folder named like a suite is not one
         if not path.is_file():
             raise ValueError(f"suite file {str(path)!r} does not exist")
         text, source = path.read_text(encoding="utf-8"), str(path)
