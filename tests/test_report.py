@@ -247,6 +247,7 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
         ("crossq/lcer-rm", "crossq", "lcer-rm", 1, [400, 1000], 3600.0, 1),
         ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, 20),
         ("lcer-rm", "sac", "lcer-rm", 0, [300, 500], 9000.0, 20),
+        ("crossq/sac", "crossq", "sac", 2, [900, 900], 3600.0, 1),  # no lcer-rm seed 2 yet
     ]
     for label, algo, agent, seed, values, wall, utd in runs:
         path = tmp_path / f"Hopper-v5_{label.replace('/', '+')}_s{seed}"
@@ -267,6 +268,8 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     assert (
         "| sac | 20 | sac-utd20 | 125 (1) | lcer-rm | 350 (1) | 2.80 | 2.00 | 2.50 | 1.25 |" in text
     )
+    # crossq/sac's seed 2 has no counterpart: named, and left out of the pair's cells
+    assert "Not in a pair: crossq/sac seed 2 (the other side has not reached the step)." in text
     assert "**Hopper-v5** (return)" in text  # no thesis table named: none claimed
     single = tmp_path / "single"
     write_runs(single)

@@ -66,16 +66,18 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
             continue
         algo, method = _learner_and_method(agent)
         by_learner.setdefault(algo, {}).setdefault(method, []).append(agent)
-    lines = []
+    lines, unpaired = [], set()
     for algo, methods in by_learner.items():
         for uniform_agent in methods.get(UNIFORM, []):
-            uniform = [r for r in mine if r.agent == uniform_agent]
-            base, base_seeds, base_wall = _cell(uniform, step)
             for method, others in methods.items():
                 if method == UNIFORM:
                     continue
                 for other_agent in others:
-                    other = [r for r in mine if r.agent == other_agent]
+                    # a ratio over different seeds would mix seed luck into it: the seeds
+                    # both sides reached the step with, and the others named below
+                    uniform, other, left = _paired_seeds(mine, uniform_agent, other_agent, step)
+                    unpaired |= left
+                    base, base_seeds, base_wall = _cell(uniform, step)
                     value, seeds, wall = _cell(other, step)
                     lines.append(
                         f"| {algo} | {_gradient_steps_per_step(uniform + other)} "
@@ -86,14 +88,43 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
     if not lines:
         return []
     head = [
-        f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that reached "
-        "the step, their number in brackets; wall time: mean per run up to that step)",
+        f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that both "
+        "runs of a pair reached the step with, their number in brackets; wall time: mean "
+        "per run up to that step)",
         "",
         "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
         "| μ EMA (seeds) | replay / uniform | uniform: h | replay: h | time ratio |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    return [*head, *lines, ""]
+    left_out = [
+        f"{agent} seed {seed}" for agent, seed in sorted(unpaired, key=lambda a: (a[0], a[1]))
+    ]
+    note = (
+        ["", f"Not in a pair: {', '.join(left_out)} (the other side has not reached the step)."]
+        if left_out
+        else []
+    )
+    return [*head, *lines, *note, ""]
+
+
+def _paired_seeds(
+    runs: list[RunRecord], uniform_agent: str, other_agent: str, step: int
+) -> tuple[list[RunRecord], list[RunRecord], set[tuple[str, int]]]:
+    """Both agents' runs of the seeds both reached ``step`` with, and the (agent, seed) of
+    the runs that reached it without their counterpart."""
+    reached = {
+        agent: {r.seed: r for r in runs if r.agent == agent and r.at(step) is not None}
+        for agent in (uniform_agent, other_agent)
+    }
+    common = sorted(set(reached[uniform_agent]) & set(reached[other_agent]))
+    left = {
+        (agent, seed)
+        for agent, by_seed in reached.items()
+        for seed in by_seed
+        if seed not in common
+    }
+    pick = [[reached[agent][seed] for seed in common] for agent in (uniform_agent, other_agent)]
+    return pick[0], pick[1], left
 
 
 def _num(value: float) -> str:
