@@ -313,14 +313,14 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         from lcer.experiments.status import format_status
         from lcer.experiments.suite import suite_status
 
-        cells = _suite_cells(args)  # first: a results folder names the suite
-        statuses = suite_status(args.suite, **cells)
+        suite, cells = _suite_cells(args)
+        statuses = suite_status(suite, **cells)
         print(format_status(statuses))
         return 0
-    cells = _suite_cells(args)  # first: a results folder names the suite
+    suite, cells = _suite_cells(args)
     try:
         outcomes = run_suite(
-            args.suite,
+            suite,
             **cells,
             workers=args.workers,
             cores=args.cores,
@@ -341,17 +341,17 @@ def _suite(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 1 if failed else 0
 
 
-def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
-    """The scale, results folder and chosen cells that ``suite run`` and ``status`` share.
-    A results folder given as the suite stands for the suite, scale and --out it recorded
-    (``args.suite`` becomes the suite's name or file)."""
+def _suite_cells(args: argparse.Namespace) -> tuple[str, dict[str, Any]]:
+    """The suite (name or file), and the scale, results folder and chosen cells that ``suite
+    run`` and ``status`` share. A results folder given as the suite stands for the suite,
+    scale and --out it recorded."""
     from lcer.experiments.suite import SUITE_FILE, builtin_suites, recorded_suite
 
-    scale, out = args.scale, args.out
-    folder = Path(args.suite)
+    suite, scale, out = args.suite, args.scale, args.out
+    folder = Path(suite)
     # a folder named like a built-in suite is that suite unless a suite has run into it
-    if folder.is_dir() and ((folder / SUITE_FILE).is_file() or args.suite not in builtin_suites()):
-        args.suite, recorded_scale = recorded_suite(folder)
+    if folder.is_dir() and ((folder / SUITE_FILE).is_file() or suite not in builtin_suites()):
+        suite, recorded_scale = recorded_suite(folder)
         if out is not None and Path(out).resolve() != folder.resolve():
             raise ValueError(
                 f"--out {out!r} and the results folder {str(folder)!r} differ; give one of them"
@@ -359,10 +359,10 @@ def _suite_cells(args: argparse.Namespace) -> dict[str, Any]:
         if scale is not None and scale != recorded_scale:
             raise ValueError(
                 f"--scale {scale!r}: {str(folder)!r} holds the {recorded_scale!r} scale of "
-                f"suite {args.suite!r}; leave --scale out"
+                f"suite {suite!r}; leave --scale out"
             )
         scale, out = recorded_scale, str(folder)
-    return {
+    return suite, {
         "scale": scale or "quick",
         "out": out,
         "agents": args.agents,

@@ -96,9 +96,7 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
         "| μ EMA (seeds) | replay / uniform | uniform: h | replay: h | time ratio |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    left_out = [
-        f"{agent} seed {seed}" for agent, seed in sorted(unpaired, key=lambda a: (a[0], a[1]))
-    ]
+    left_out = [f"{agent} seed {seed}" for agent, seed in sorted(unpaired)]
     note = (
         ["", f"Not in a pair: {', '.join(left_out)} (the other side has not reached the step)."]
         if left_out
@@ -123,8 +121,9 @@ def _paired_seeds(
         for seed in by_seed
         if seed not in common
     }
-    pick = [[reached[agent][seed] for seed in common] for agent in (uniform_agent, other_agent)]
-    return pick[0], pick[1], left
+    uniform = [reached[uniform_agent][seed] for seed in common]
+    other = [reached[other_agent][seed] for seed in common]
+    return uniform, other, left
 
 
 def _num(value: float) -> str:
