@@ -160,7 +160,13 @@ class RunConfig:
         # runs written before the thesis' protocol counted the warm-up inside their steps:
         # they resume and report as what they were
         data.setdefault("count_warmup", True)
-        return cls(**_known_keys(data, f"config file {path}"))
+        config = cls(**_known_keys(data, f"config file {path}"))
+        if "per_refresh" not in data and config.framework == "sb3":
+            # SB3's PER has always written priorities back per gradient step; the
+            # field's fallback ("call") describes the SBX runs written before it
+            if config.agent_spec.method.agent_classes:
+                config = dataclasses.replace(config, per_refresh="step")
+        return config
 
 
 FIELDS = {f.name: f for f in dataclasses.fields(RunConfig)}

@@ -281,6 +281,22 @@ def test_a_config_written_before_the_protocol_keeps_counting_the_warm_up(tmp_pat
     assert RunConfig.from_json_file(path).count_warmup is True
 
 
+@pytest.mark.parametrize(
+    ("framework", "agent", "refresh"),
+    [("sbx", "per-utd20", "call"), ("sb3", "per-utd20", "step"), ("sb3", "sac", "call")],
+)
+def test_a_per_config_written_before_per_refresh_reads_as_what_it_trained(
+    tmp_path, framework, agent, refresh
+):
+    # SBX's PER refreshed once per call before the field existed; SB3's always per step
+    config = resolve_config("Hopper-v5", agent, {"framework": framework})
+    data = json.loads(config.to_json())
+    del data["per_refresh"]
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(data))
+    assert RunConfig.from_json_file(path).per_refresh == refresh
+
+
 def test_a_given_eval_cadence_moves_the_preset_checkpoint_cadence_onto_it():
     config = resolve_config("Hopper-v5", "sac", {"eval_every": 3000})
     assert config.checkpoint_every == 6000  # 5000 rounded up to a multiple of 3000
