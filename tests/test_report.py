@@ -242,7 +242,7 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     # (agent label, algo, agent, seed): eval means at 1k and 2k, wall time at 2k, UTD
     runs = [
         ("crossq/sac", "crossq", "sac", 0, [100, 300], 3600.0, 1),
-        ("crossq/sac", "crossq", "sac", 1, [200, 600], 7200.0, 1),
+        ("crossq/sac", "crossq", "sac", 1, [500, 1300], 7200.0, 1),
         ("crossq/lcer-rm", "crossq", "lcer-rm", 0, [200, 600], 3600.0, 1),
         ("crossq/lcer-rm", "crossq", "lcer-rm", 1, [400, 1000], 3600.0, 1),
         ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, 20),
@@ -260,13 +260,15 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
     assert "**Hopper-v5, learners paired at 2k**" in text
-    # μ EMA = mean over seeds of 0.75 x_1k + 0.25 x_2k; crossq: 225 and 425, time 1.5 h and 1 h
+    # μ EMA = mean over seeds of 0.75 x_1k + 0.25 x_2k; crossq: (150 + 700) / 2 = 425 and
+    # (300 + 550) / 2 = 425, lcer-rm ahead on seed 0 only; time 1.5 h and 1 h
     assert (
-        "| crossq | 1 | crossq/sac | 225 (2) | crossq/lcer-rm | 425 (2) | 1.89 "
+        "| crossq | 1 | crossq/sac | 425 (2) | crossq/lcer-rm | 425 (2) | 1.00 | 1 of 2 "
         "| 1.50 | 1.00 | 0.67 |" in text
     )
     assert (
-        "| sac | 20 | sac-utd20 | 125 (1) | lcer-rm | 350 (1) | 2.80 | 2.00 | 2.50 | 1.25 |" in text
+        "| sac | 20 | sac-utd20 | 125 (1) | lcer-rm | 350 (1) | 2.80 | 1 of 1 "
+        "| 2.00 | 2.50 | 1.25 |" in text
     )
     # crossq/sac's seed 2 has no counterpart: named, and left out of the pair's cells
     assert "Not in a pair: crossq/sac seed 2 (the other side has not reached the step)." in text

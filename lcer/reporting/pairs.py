@@ -83,6 +83,7 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
                         f"| {algo} | {_gradient_steps_per_step(uniform + other)} "
                         f"| {uniform_agent} | {_num(base)} ({base_seeds}) "
                         f"| {other_agent} | {_num(value)} ({seeds}) | {_ratio(value, base)} "
+                        f"| {_seeds_ahead(uniform, other, step)} "
                         f"| {_hours(base_wall)} | {_hours(wall)} | {_ratio(wall, base_wall)} |"
                     )
     if not lines:
@@ -90,11 +91,12 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
     head = [
         f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that both "
         "runs of a pair reached the step with, their number in brackets; wall time: mean "
-        "per run up to that step)",
+        "per run up to that step; ahead: on how many of those seeds the replay method's "
+        "μ EMA is above the uniform buffer's, a mean being one lucky seed's as easily)",
         "",
         "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
-        "| μ EMA (seeds) | replay / uniform | uniform: h | replay: h | time ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| μ EMA (seeds) | replay / uniform | ahead | uniform: h | replay: h | time ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     left_out = [f"{agent} seed {seed}" for agent, seed in sorted(unpaired)]
     note = (
@@ -124,6 +126,16 @@ def _paired_seeds(
     uniform = [reached[uniform_agent][seed] for seed in common]
     other = [reached[other_agent][seed] for seed in common]
     return uniform, other, left
+
+
+def _seeds_ahead(uniform: list[RunRecord], other: list[RunRecord], step: int) -> str:
+    """``"k of n"``: the matched seeds (same order on both sides) on which ``other``'s
+    smoothed return at ``step`` is above ``uniform``'s."""
+    if not uniform:
+        return "-"
+    pairs = zip(uniform, other, strict=True)
+    ahead = sum(o.smoothed_at(step) > u.smoothed_at(step) for u, o in pairs)
+    return f"{ahead} of {len(uniform)}"
 
 
 def _num(value: float) -> str:
