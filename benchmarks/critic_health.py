@@ -96,6 +96,10 @@ def log_rows(run_dir: Path, bin_steps: int) -> list[str]:
         for tag in tags:
             if tag in accumulator.Tags()["scalars"]:
                 for scalar in accumulator.Scalars(tag):
+                    if tag == "train/actor_loss" and scalar.value == 0.0:
+                        # a call without an actor update: SBX's delayed-policy learners
+                        # (CrossQ, TD3) log their loop's initial 0 for it
+                        continue
                     values[tag].setdefault(scalar.step // bin_steps, []).append(scalar.value)
     bins = sorted(set().union(*(v.keys() for v in values.values())))
     rows = []
