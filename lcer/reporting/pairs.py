@@ -92,7 +92,7 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
         f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that both "
         "runs of a pair reached the step with, their number in brackets; wall time: mean "
         "per run up to that step; ahead: on how many of those seeds the replay method's "
-        "μ EMA is above the uniform buffer's, a mean being one lucky seed's as easily)",
+        "μ EMA is above the uniform buffer's: a ratio of means can rest on one seed)",
         "",
         "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
         "| μ EMA (seeds) | replay / uniform | ahead | uniform: h | replay: h | time ratio |",
