@@ -248,6 +248,7 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
         ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, 20),
         ("lcer-rm", "sac", "lcer-rm", 0, [300, 500], 9000.0, 20),
         ("crossq/sac", "crossq", "sac", 2, [900, 900], 3600.0, 1),  # no lcer-rm seed 2 yet
+        ("sac", "sac", "sac", 0, [50, 60], 600.0, 1),  # UTD 1: no pair with lcer-rm's 20
     ]
     for label, algo, agent, seed, values, wall, utd in runs:
         path = tmp_path / f"Hopper-v5_{label.replace('/', '+')}_s{seed}"
@@ -259,7 +260,7 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
             RunDirectory(path).append_progress({**row, "wall_time_s": wall * step / 2000})
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
-    assert "**Hopper-v5, learners paired at 2k**" in text
+    assert "**Hopper-v5, replay methods paired with their learner's uniform buffer at 2k**" in text
     # μ EMA = mean over seeds of 0.75 x_1k + 0.25 x_2k; crossq: (150 + 700) / 2 = 425 and
     # (300 + 550) / 2 = 425, lcer-rm ahead on seed 0 only; time 1.5 h and 1 h
     assert (
@@ -272,11 +273,15 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     )
     # crossq/sac's seed 2 has no counterpart: named, and left out of the pair's cells
     assert "Not in a pair: crossq/sac seed 2 (the other side has not reached the step)." in text
+    assert "| sac | 1 |" not in text
     assert "**Hopper-v5** (return)" in text  # no thesis table named: none claimed
     single = tmp_path / "single"
     write_runs(single)
     assert main(["report", str(single), "--out", str(single / "rep")]) == 0
-    assert "learners paired" not in (single / "rep" / "report.md").read_text()
+    # one learner: its replay method against its uniform buffer, both at UTD 1 here
+    single_text = (single / "rep" / "report.md").read_text()
+    assert "| sac | 1 | sac | " in single_text and "| lcer-rm | " in single_text
+    assert "| 3 of 3 |" in single_text  # lcer-rm's curves lie above sac's on every seed
 
 
 def test_a_report_keeps_its_finished_runs_and_rebuilds_without_the_results_folder(tmp_path):

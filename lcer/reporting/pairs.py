@@ -1,10 +1,12 @@
-"""Each learner's uniform buffer against its replay methods, side by side (issue 18's question).
+"""Each learner's uniform buffer against its replay methods, side by side (issue 18's question,
+and issue 17's SAC-UTD20 against LCER-RM).
 
-Where a folder holds runs of several learners (``crossq/sac`` beside ``crossq/lcer-rm``, ...),
-the per-agent table leaves the reader to pair the rows. This table pairs them: per env and
-learner, the uniform-buffer run against each other replay method of the same learner, at one
-step, with the return ratio and the wall-time ratio, so that "does LCER help this learner, by
-how much, at what cost" is one row.
+The per-agent table leaves the reader to pair the rows. This table pairs them: per env and
+learner (with or without HER), the uniform-buffer agent against each other replay method of
+the same learner *at the same gradient-step schedule* (``sac-utd20`` against ``lcer-rm``, not
+``sac`` at UTD 1), at one step, over the seeds both have, with the return ratio, the seeds on
+which the replay method is ahead and the wall-time ratio, so that "does LCER help this
+learner, by how much, at what cost" is one row.
 """
 
 from __future__ import annotations
@@ -21,14 +23,11 @@ UNIFORM = "sac"  # the replay method of SB3's uniform buffer (lcer.registry)
 
 
 def _learner_and_method(agent: str) -> tuple[str, str]:
+    """(learner, replay method): ``"crossq"`` / ``"crossq + HER"``, ``"lcer-rm"``."""
     algo, name = split_run_label(agent)
-    return algo or "sac", parse_agent(name).method.name
-
-
-def has_learner_axis(records: list[RunRecord]) -> bool:
-    """Whether the runs span several learners (only then is a pair table worth printing)."""
-    learners = {_learner_and_method(r.agent)[0] for r in records if r.kind == "training"}
-    return len(learners) > 1
+    spec = parse_agent(name)
+    learner = algo or "sac"
+    return (f"{learner} + HER" if spec.her else learner), spec.method.name
 
 
 def _cell(runs: list[RunRecord], step: int) -> tuple[float, int, float]:
@@ -53,8 +52,8 @@ def _gradient_steps_per_step(runs: list[RunRecord]) -> str:
         last = run.rows[-1]
         grads, steps = last.get("gradient_steps", math.nan), last["timesteps"]
         if grads == grads and steps:
-            rates.add(round(grads / steps))
-    return "/".join(str(rate) for rate in sorted(rates)) or "-"
+            rates.add(round(grads / steps, 1))  # HER: 0.4 or 4 per step; SAC: 19.98 is 20
+    return "/".join(f"{rate:g}" for rate in sorted(rates)) or "-"
 
 
 def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str]) -> list[str]:
@@ -66,6 +65,12 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
             continue
         algo, method = _learner_and_method(agent)
         by_learner.setdefault(algo, {}).setdefault(method, []).append(agent)
+    schedule = {
+        agent: _gradient_steps_per_step([r for r in mine if r.agent == agent])
+        for methods in by_learner.values()
+        for names in methods.values()
+        for agent in names
+    }
     lines, unpaired = [], set()
     for algo, methods in by_learner.items():
         for uniform_agent in methods.get(UNIFORM, []):
@@ -73,6 +78,9 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
                 if method == UNIFORM:
                     continue
                 for other_agent in others:
+                    rate = schedule[uniform_agent]
+                    if rate == "-" or rate != schedule[other_agent]:
+                        continue  # an unknown or another schedule (sac at UTD 1, lcer-rm at 20)
                     # a ratio over different seeds would mix seed luck into it: the seeds
                     # both sides reached the step with, and the others named below
                     uniform, other, left = _paired_seeds(mine, uniform_agent, other_agent, step)
@@ -80,7 +88,7 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
                     base, base_seeds, base_wall = _cell(uniform, step)
                     value, seeds, wall = _cell(other, step)
                     lines.append(
-                        f"| {algo} | {_gradient_steps_per_step(uniform + other)} "
+                        f"| {algo} | {rate} "
                         f"| {uniform_agent} | {_num(base)} ({base_seeds}) "
                         f"| {other_agent} | {_num(value)} ({seeds}) | {_ratio(value, base)} "
                         f"| {_seeds_ahead(uniform, other, step)} "
@@ -89,8 +97,10 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
     if not lines:
         return []
     head = [
-        f"**{env}, learners paired at {step / 1000:g}k** (μ EMA over the seeds that both "
-        "runs of a pair reached the step with, their number in brackets; wall time: mean "
+        f"**{env}, replay methods paired with their learner's uniform buffer at "
+        f"{step / 1000:g}k** (the same learner and gradient-step schedule; μ EMA over the "
+        "seeds that both runs of a pair reached the step with, their number in brackets; "
+        "wall time: mean "
         "per run up to that step; ahead: on how many of those seeds the replay method's "
         "μ EMA is above the uniform buffer's: a ratio of means can rest on one seed)",
         "",
@@ -133,8 +143,10 @@ def _seeds_ahead(uniform: list[RunRecord], other: list[RunRecord], step: int) ->
     smoothed return at ``step`` is above ``uniform``'s."""
     if not uniform:
         return "-"
-    pairs = zip(uniform, other, strict=True)
-    ahead = sum(o.smoothed_at(step) > u.smoothed_at(step) for u, o in pairs)
+    ahead = 0
+    for u, o in zip(uniform, other, strict=True):
+        mine, theirs = o.smoothed_at(step), u.smoothed_at(step)
+        ahead += mine is not None and theirs is not None and mine > theirs
     return f"{ahead} of {len(uniform)}"
 
 

@@ -10,7 +10,7 @@ from lcer.experiments.suite import SUITE_FILE
 from lcer.reporting.archive import ARCHIVE_FOLDER, archive_finished_runs, carry_unfinished_runs
 from lcer.reporting.collect import RunRecord, collect_runs
 from lcer.reporting.figures import compute_time_figure, learning_curves
-from lcer.reporting.pairs import has_learner_axis, pair_table
+from lcer.reporting.pairs import pair_table
 from lcer.reporting.stats import SMOOTHING
 from lcer.reporting.tables import Table, build_table, tables_csv
 from lcer.reporting.thesis import THESIS_ENV, thesis_checkpoints, thesis_value
@@ -147,13 +147,18 @@ def _report_text(
         lines += [table.markdown(), ""]
         if table_id:
             lines += _thesis_only(table, table_id)
-    if not compute and has_learner_axis(records):
-        for table in tables:
-            lines += pair_table(records, table.env, table.checkpoints[-1], table.agents)
+    pairs = [
+        line
+        for table in ([] if compute else tables)
+        for line in pair_table(records, table.env, table.checkpoints[-1], table.agents)
+    ]
+    if pairs:
         lines += [
+            *pairs,
             "A pair's wall times are those of its own runs; a run that shared the machine with "
-            "other work ran slower, so for the cost per step trust `benchmarks/"
-            "learner_step_cost.py`, which times the learners side by side.",
+            "other work ran slower, so for the cost per step trust the benchmarks that time "
+            "both sides in one process (`benchmarks/learner_step_cost.py` for the learners, "
+            "`benchmarks/overhead.py` for LCER's replay).",
             "",
         ]
     if not compute:
