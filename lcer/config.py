@@ -161,11 +161,11 @@ class RunConfig:
         # they resume and report as what they were
         data.setdefault("count_warmup", True)
         config = cls(**_known_keys(data, f"config file {path}"))
-        if "per_refresh" not in data and config.framework == "sb3":
-            # SB3's PER has always written priorities back per gradient step; the
-            # field's fallback ("call") describes the SBX runs written before it
-            if config.agent_spec.method.agent_classes:
-                config = dataclasses.replace(config, per_refresh="step")
+        # SB3's PER has always written priorities back per gradient step; the field's
+        # fallback ("call") describes the SBX runs written before it
+        legacy_sb3 = "per_refresh" not in data and config.framework == "sb3"
+        if legacy_sb3 and config.agent_spec.method.agent_classes:
+            config = dataclasses.replace(config, per_refresh="step")
         return config
 
 

@@ -30,14 +30,20 @@ def _learner_and_method(agent: str) -> tuple[str, str]:
     return (f"{learner} + HER" if spec.her else learner), spec.method.name
 
 
+def _smoothed(run: RunRecord, step: int) -> float:
+    """μ EMA of a run that reached ``step`` (the pairs hold only those)."""
+    value = run.smoothed_at(step)
+    assert value is not None, f"{run.agent} seed {run.seed} has not reached {step}"
+    return value
+
+
 def _cell(runs: list[RunRecord], step: int) -> tuple[float, int, float]:
-    """μ EMA over the seeds that reached ``step``, their number, their mean wall time (s)."""
-    reached = [r for r in runs if r.at(step) is not None]
-    if not reached:
+    """μ EMA over the runs (all at ``step``), their number, their mean wall time (s)."""
+    if not runs:
         return math.nan, 0, math.nan
-    smoothed = float(np.mean([r.smoothed_at(step) for r in reached]))
-    walls = [_wall_at(r, step) for r in reached]
-    return smoothed, len(reached), float(np.mean(walls))
+    smoothed = float(np.mean([_smoothed(r, step) for r in runs]))
+    walls = [_wall_at(r, step) for r in runs]
+    return smoothed, len(runs), float(np.mean(walls))
 
 
 def _wall_at(run: RunRecord, step: int) -> float:
@@ -74,11 +80,11 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
     lines, unpaired = [], set()
     for algo, methods in by_learner.items():
         for uniform_agent in methods.get(UNIFORM, []):
+            rate = schedule[uniform_agent]
             for method, others in methods.items():
                 if method == UNIFORM:
                     continue
                 for other_agent in others:
-                    rate = schedule[uniform_agent]
                     if rate == "-" or rate != schedule[other_agent]:
                         continue  # an unknown or another schedule (sac at UTD 1, lcer-rm at 20)
                     # a ratio over different seeds would mix seed luck into it: the seeds
@@ -100,9 +106,9 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
         f"**{env}, replay methods paired with their learner's uniform buffer at "
         f"{step / 1000:g}k** (the same learner and gradient-step schedule; μ EMA over the "
         "seeds that both runs of a pair reached the step with, their number in brackets; "
-        "wall time: mean "
-        "per run up to that step; ahead: on how many of those seeds the replay method's "
-        "μ EMA is above the uniform buffer's: a ratio of means can rest on one seed)",
+        "wall time: mean per run up to that step; ahead: on how many of those seeds the "
+        "replay method's μ EMA is above the uniform buffer's: a ratio of means can rest on "
+        "one seed)",
         "",
         "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
         "| μ EMA (seeds) | replay / uniform | ahead | uniform: h | replay: h | time ratio |",
@@ -143,10 +149,8 @@ def _seeds_ahead(uniform: list[RunRecord], other: list[RunRecord], step: int) ->
     smoothed return at ``step`` is above ``uniform``'s."""
     if not uniform:
         return "-"
-    ahead = 0
-    for u, o in zip(uniform, other, strict=True):
-        mine, theirs = o.smoothed_at(step), u.smoothed_at(step)
-        ahead += mine is not None and theirs is not None and mine > theirs
+    pairs = zip(uniform, other, strict=True)
+    ahead = sum(_smoothed(o, step) > _smoothed(u, step) for u, o in pairs)
     return f"{ahead} of {len(uniform)}"
 
 
