@@ -50,6 +50,26 @@ def test_sum_tree_sums_minima_and_prefix_search():
         tree.update(np.array([0]), np.array([-1.0]))
 
 
+def test_sum_tree_batched_updates_equal_a_tree_built_from_its_leaves():
+    """Each inner node after many batched updates (with repeats) is exactly the sum and
+    minimum of its children, as in a tree built once from the final leaves."""
+    rng = np.random.default_rng(3)
+    tree = SumTree(1000)
+    leaves = np.zeros(1000)
+    for _ in range(50):
+        indices = rng.integers(0, 1000, 256)
+        values = rng.random(256)
+        tree.update(indices, values)
+        for index, value in zip(indices, values, strict=True):  # a repeat keeps its last value
+            leaves[index] = value
+    rebuilt = SumTree(1000)
+    for i, value in enumerate(leaves):
+        rebuilt.update(np.array([i]), np.array([value]))
+    np.testing.assert_array_equal(tree.leaves(np.arange(1000)), leaves)
+    np.testing.assert_array_equal(tree.sums, rebuilt.sums)
+    np.testing.assert_array_equal(tree.mins, rebuilt.mins)
+
+
 def test_sampling_frequencies_match_priorities():
     buffer = filled_buffer(alpha=0.4)
     td = np.array([0.1, 0.5, 1.0, 2.0, 4.0, 0.0, 3.0, 8.0])

@@ -25,6 +25,14 @@ from lcer.buffers.finite import FiniteInputMixin, check_policy
 from lcer.seeding import buffer_seed
 
 
+def _drop_sorted_repeats(sorted_values: np.ndarray) -> np.ndarray:
+    """``np.unique`` of an already sorted array, without sorting it again."""
+    keep = np.empty(sorted_values.size, dtype=bool)
+    keep[0] = True
+    np.not_equal(sorted_values[1:], sorted_values[:-1], out=keep[1:])
+    return sorted_values[keep]
+
+
 class SumTree:
     """A binary tree of sums (and minima) over ``capacity`` leaves, in flat arrays.
 
@@ -65,6 +73,9 @@ class SumTree:
         nodes = self.leaf_start + indices
         self.sums[nodes] = values
         self.mins[nodes] = values
+        # sort once: the parents of a sorted array stay sorted, so each level above drops
+        # its repeats with one comparison instead of np.unique's sort (1.6x faster per call,
+        # benchmarks/sum_tree_update.py)
         nodes = np.unique(nodes // 2)
         while nodes[0] >= 1:
             left, right = 2 * nodes, 2 * nodes + 1
@@ -72,7 +83,7 @@ class SumTree:
             self.mins[nodes] = np.minimum(self.mins[left], self.mins[right])
             if nodes[0] == 1:
                 break
-            nodes = np.unique(nodes // 2)
+            nodes = _drop_sorted_repeats(nodes // 2)
 
     def find(self, prefix: np.ndarray) -> np.ndarray:
         """For each v in [0, total): the leaf i with sum(leaves[:i]) <= v < sum(leaves[:i + 1])."""
