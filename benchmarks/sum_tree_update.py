@@ -32,8 +32,10 @@ def unique_per_level_update(tree: SumTree, indices: np.ndarray, values: np.ndarr
         nodes = np.unique(nodes // 2)
 
 
-def timed_row(capacity: int, batch: int, repeats: int, rng: np.random.Generator) -> str:
-    """One table row: both updates' median times on copies of one full tree."""
+def timed_row(
+    capacity: int, batch: int, repeats: int, rng: np.random.Generator
+) -> tuple[str, float]:
+    """One table row and its speed-up: both updates' median times on copies of one tree."""
     library = SumTree(capacity)
     library.update(np.arange(capacity), rng.random(capacity))
     reference = copy.deepcopy(library)
@@ -49,7 +51,8 @@ def timed_row(capacity: int, batch: int, repeats: int, rng: np.random.Generator)
     indices, values = batches[0]
     ours = median_time(lambda: library.update(indices, values), repeats)
     theirs = median_time(lambda: unique_per_level_update(reference, indices, values), repeats)
-    return f"| {capacity:,} | {theirs * 1e6:.0f} | {ours * 1e6:.0f} | {theirs / ours:.2f} |"
+    row = f"| {capacity:,} | {theirs * 1e6:.0f} | {ours * 1e6:.0f} | {theirs / ours:.2f} |"
+    return row, theirs / ours
 
 
 def main() -> None:
@@ -58,7 +61,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=301)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    rows = [timed_row(c, args.batch, args.repeats, rng) for c in (100_000, 1_000_000)]
+    capacities = (100_000, 1_000_000)
+    rows, speedups = zip(
+        *(timed_row(c, args.batch, args.repeats, rng) for c in capacities), strict=True
+    )
     lines = [
         machine_line(),
         "",
@@ -68,6 +74,9 @@ def main() -> None:
         "| capacity | np.unique per level: µs | library: µs | speed-up |",
         "|---|---|---|---|",
         *rows,
+        "",
+        "library / np.unique per level, speed-up: "
+        + ", ".join(f"{x:.2f} ({c:,} leaves)" for x, c in zip(speedups, capacities, strict=True)),
     ]
     text = "\n".join(lines) + "\n"
     print(text)
