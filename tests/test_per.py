@@ -62,12 +62,16 @@ def test_sum_tree_batched_updates_equal_a_tree_built_from_its_leaves():
         tree.update(indices, values)
         for index, value in zip(indices, values, strict=True):  # a repeat keeps its last value
             leaves[index] = value
-    rebuilt = SumTree(1000)
-    for i, value in enumerate(leaves):
-        rebuilt.update(np.array([i]), np.array([value]))
-    np.testing.assert_array_equal(tree.leaves(np.arange(1000)), leaves)
-    np.testing.assert_array_equal(tree.sums, rebuilt.sums)
-    np.testing.assert_array_equal(tree.mins, rebuilt.mins)
+    # the expected tree, built bottom-up from the leaves without SumTree.update
+    sums = np.zeros(2 * tree.leaf_start)
+    mins = np.full(2 * tree.leaf_start, np.inf)
+    stored = slice(tree.leaf_start, tree.leaf_start + 1000)  # every leaf was drawn (seeded)
+    sums[stored] = mins[stored] = leaves
+    for node in range(tree.leaf_start - 1, 0, -1):
+        sums[node] = sums[2 * node] + sums[2 * node + 1]
+        mins[node] = min(mins[2 * node], mins[2 * node + 1])
+    np.testing.assert_array_equal(tree.sums, sums)
+    np.testing.assert_array_equal(tree.mins, mins)
 
 
 def test_sampling_frequencies_match_priorities():
