@@ -276,6 +276,18 @@ RESUME_MAY_DIFFER = frozenset(
 )
 
 
+def differing_keys(
+    stored: dict[str, Any], wanted: dict[str, Any], skip: frozenset[str] = frozenset()
+) -> list[str]:
+    """The keys outside ``skip`` whose values differ between a stored run's settings and
+    others (a key one side lacks counts as ``None`` there), in the stored settings' order."""
+    return [
+        key
+        for key in dict.fromkeys([*stored, *wanted])
+        if key not in skip and stored.get(key) != wanted.get(key)
+    ]
+
+
 def differences(
     stored: dict[str, Any], wanted: dict[str, Any], skip: frozenset[str] = frozenset()
 ) -> list[str]:
@@ -283,8 +295,7 @@ def differences(
     between a stored run's settings and the ones asked for."""
     return [
         f"{key}: run has {stored.get(key)!r}, suite asks {wanted.get(key)!r}"
-        for key in dict.fromkeys([*stored, *wanted])
-        if key not in skip and stored.get(key) != wanted.get(key)
+        for key in differing_keys(stored, wanted, skip)
     ]
 
 

@@ -210,7 +210,7 @@ def settings_beside_today(config_path: Path) -> list[str] | None:
     what ``lcer train`` resolves today for its env, agent, framework, budget and protocol
     (presets and defaults): what a suite or a flag changed, or a default changed since.
     ``None`` where the config cannot be read or no longer resolves."""
-    from lcer.config import RESUME_MAY_DIFFER, RunConfig, resolve_config
+    from lcer.config import RESUME_MAY_DIFFER, RunConfig, differing_keys, resolve_config
 
     try:
         stored = RunConfig.from_json_file(config_path)
@@ -224,10 +224,10 @@ def settings_beside_today(config_path: Path) -> list[str] | None:
     skip = RESUME_MAY_DIFFER | _NOT_SETTINGS
     mine, theirs = dataclasses.asdict(stored), dataclasses.asdict(today)
     return [
-        f"{key} = {mine[key]!r} (today: {theirs[key]!r})"
-        for key in mine
+        f"{key} = {mine.get(key)!r} (today: {theirs.get(key)!r})"
+        for key in differing_keys(mine, theirs, skip)
         # None: a setting the stored config does not record (written before it existed)
-        if key not in skip and mine[key] is not None and mine[key] != theirs.get(key)
+        if mine.get(key) is not None
     ]
 
 
