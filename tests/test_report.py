@@ -40,6 +40,7 @@ def write_runs(folder, suite=True):
             row["gradient_steps"] = 1000 * (i + 1)
             row["wall_time_s"] = 60.0 * (i + 1) * (seed + 1)
             row["cluster_update_time_s"] = 3.0 * (i + 1) if agent == "lcer-rm" else 0.0
+            row["cluster_updates"] = 5 * (i + 1) if agent == "lcer-rm" else 0
             run.append_progress(row)
     if suite:
         info = {
@@ -90,9 +91,11 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert "Steps include the random warm-up" in report  # these configs predate the protocol
     assert "| sac | 92 (12) | 77 (14) | 948 (27) |" in report  # the thesis' full row
     assert "v5" in report and "v2" in report
-    # per run: wall time 600 s = 0.17 h, 2.0 min per 1k steps, 15 s of it cluster updates
-    assert "| InvertedPendulum-v5 | lcer-rm | 1 | 5000 | 5000 | 0.17 | 2.0 | 15 | 2.5% |" in report
-    assert "| InvertedPendulum-v5 | sac | 2 | 5000 | 5000 | 0.25 | 3.0 | 0 | 0.0% |" in report
+    # per run: wall time 600 s = 0.17 h, 2.0 min per 1k steps, 15 s of it in 25 cluster
+    # updates (0.60 s each); a run without updates has no cost per update
+    run = "| InvertedPendulum-v5 | {} | {} | 5000 | 5000 | {} |"
+    assert run.format("lcer-rm", 1, "0.17 | 2.0 | 25 | 15 | 0.60 | 2.5%") in report
+    assert run.format("sac", 2, "0.25 | 3.0 | 0 | 0 | - | 0.0%") in report
     for name in ("learning_curves.png", "learning_curves.svg"):
         assert (tmp_path / "rep" / name).stat().st_size > 1000
     assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"

@@ -169,18 +169,20 @@ def _report_text(
 
 
 def _run_times(records: list[RunRecord]) -> list[str]:
-    """One row per run: how far it got, its wall time and the cluster update's share."""
+    """One row per run: how far it got, its wall time and the cluster update's share (with
+    its cost per update, which shows a run slowed by a machine or a setting where the share
+    alone would blame the schedule)."""
     lines = [
         "## Runs",
         "",
         "Wall time of the run so far (training, evaluation and checkpoints; each run on one "
         "core), and the share of it spent in the cluster update (LCER's k-means, NMER's "
         "neighbour search, MBPO's model fits: Table 5.11's 'fit dynamics model', without "
-        "MBPO's rollouts).",
+        "MBPO's rollouts), with the number of updates and their mean cost.",
         "",
         "| env | agent | seed | steps | gradient steps | wall time: h | per 1k steps: min "
-        "| cluster update: s | cluster update share |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| cluster updates | cluster update: s | per update: s | cluster update share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(value: float, text: str) -> str:
@@ -190,11 +192,15 @@ def _run_times(records: list[RunRecord]) -> list[str]:
         last, nan = r.rows[-1], float("nan")
         steps, wall = int(last["timesteps"]), last.get("wall_time_s", nan)
         update, grads = last.get("cluster_update_time_s", nan), last.get("gradient_steps", nan)
+        count = last.get("cluster_updates", nan)
+        per_update = update / count if count == count and count > 0 else nan
         cells = [
             cell(grads, f"{grads:.0f}"),
             cell(wall, f"{wall / 3600:.2f}"),
             cell(wall, f"{wall / 60 / max(steps / 1000, 1e-9):.1f}"),
+            cell(count, f"{count:.0f}"),
             cell(update, f"{update:.0f}"),
+            cell(per_update, f"{per_update:.2f}"),
             cell(update / wall, f"{100 * update / wall:.1f}%"),
         ]
         lines.append(f"| {r.env} | {r.agent} | {r.seed} | {steps} | {' | '.join(cells)} |")
