@@ -1,12 +1,15 @@
-"""LCER-RM refit time at n = 10k, 100k and 1M stored transitions (d = 14, k = 1000).
+"""LCER-RM refit time at n = 10k, 100k and 1M stored transitions (k = 1000).
 
 A refit is what runs at every episode end: z-score update, k-means on a subsample of at
 most ``max_fit_samples`` (100 000), warm-started from the previous centers, then the label
-of every stored transition and the grouping by label. Data: real Hopper-v5 transitions
-(random policy, 100k), repeated with small jitter beyond that. The cold first fit (k-means++
-seeding) is reported separately.
+of every stored transition and the grouping by label. Data: real transitions of ``--env``
+(random policy, 100k; Hopper-v5's z-space has d = 14, AntTruncated-v5's 35), repeated with
+small jitter beyond that. The cold first fit (k-means++ seeding) is reported separately.
+``--backend lloyd`` is what ``lcer train`` runs; the default, faiss, is what the first
+results were measured with.
 
     python benchmarks/refit_scale.py [--sizes 10000 100000 1000000] [--backend faiss]
+        [--env Hopper-v5]
 """
 
 from __future__ import annotations
@@ -27,14 +30,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--sizes", nargs="+", type=int, default=[10_000, 100_000, 1_000_000])
     parser.add_argument("--backend", default="faiss")
+    parser.add_argument("--env", default="Hopper-v5", help="whose random-policy transitions")
     parser.add_argument("--episode", type=int, default=1000, help="rows added between refits")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     print(machine_line())
-    base = random_stream("Hopper-v5", 100_000)
+    base = random_stream(args.env, 100_000)
     rng = np.random.default_rng(0)
-    obs_space = spaces.Box(-np.inf, np.inf, shape=(11,), dtype=np.float64)
-    act_space = spaces.Box(-1.0, 1.0, shape=(3,), dtype=np.float32)
+    obs_dim, act_dim = base["obs"].shape[1], base["actions"].shape[1]
+    obs_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
+    act_space = spaces.Box(-1.0, 1.0, shape=(act_dim,), dtype=np.float32)
+    print(f"\n{args.env}, z-space d = {obs_dim + act_dim}, k-means backend {args.backend}")
     print("\n| n stored | cold first fit: s | warm refit: s (median) | of which k-means: s |")
     print("|---|---|---|---|")
     result = {}
@@ -47,7 +53,7 @@ def main() -> None:
             variant="rm",
             n_clusters=1000,
             kmeans_backend=args.backend,
-            termination_fn="Hopper-v5",
+            termination_fn=args.env,
             seed=0,
         )
         reps = -(-n // len(base["obs"]))
@@ -106,8 +112,11 @@ def main() -> None:
             t_np = median_time(lambda x=x, c=centers: nearest_center(x, c, "numpy"), 5)
             t_fa = median_time(lambda x=x, c=centers: nearest_center(x, c, "faiss"), 5)
             print(f"| {rows:,} | {d} | {t_np * 1e3:.2f} | {t_fa * 1e3:.2f} |", flush=True)
-    if 1_000_000 in result:
-        print(f"\none warm LCER-RM refit at n = 1M, d = 14, k = 1000: {result[1_000_000]:.2f} s")
+    largest = max(result)
+    print(
+        f"\none warm LCER-RM refit at n = {largest:,}, d = {obs_dim + act_dim}, k = 1000 "
+        f"({args.env}, {args.backend}): {result[largest]:.2f} s"
+    )
 
 
 if __name__ == "__main__":
