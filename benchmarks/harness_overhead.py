@@ -89,11 +89,14 @@ def main(argv: list[str] | None = None) -> int:
             f"| ratio | {ratio:.3f} |",
         ]
     )
+    headline = f"lcer train / bare SAC.learn = {ratio:.3f} (target <= 1.10)"
     print()
     print(table)
     RESULTS.mkdir(exist_ok=True)
-    (RESULTS / "harness_overhead.md").write_text(machine_line() + "\n\n" + table + "\n")
-    print(f"\nheadline: lcer train / bare SAC.learn = {ratio:.3f} (target <= 1.10)")
+    (RESULTS / "harness_overhead.md").write_text(
+        machine_line() + "\n\n" + table + "\n\n" + headline + "\n"
+    )
+    print(f"\n{headline}")
     return 0
 
 

@@ -68,6 +68,7 @@ def main() -> None:
         "uniform | 30k steps, uniform: h | 30k steps, LCER-RM: h |",
         "|---|---|---|---|---|---|---|",
     ]
+    ratios: dict[str, float] = {}
     for algo in args.algos.split(","):
         if args.framework not in LEARNERS[algo].classes:
             continue
@@ -78,6 +79,13 @@ def main() -> None:
             f"| {uniform * 30_000 / 3600:.2f} | {lcer * 30_000 / 3600:.2f} |"
         )
         print(lines[-1], flush=True)
+        ratios[algo] = lcer / uniform
+    low, high = min(ratios, key=ratios.__getitem__), max(ratios, key=ratios.__getitem__)
+    lines += [
+        "",
+        f"LCER-RM / uniform per training call, {args.framework}: {ratios[low]:.2f} ({low}) to "
+        f"{ratios[high]:.2f} ({high}) over {len(ratios)} learners",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
     (RESULTS / f"learner_step_cost_{args.framework}.md").write_text(text, encoding="utf-8")

@@ -162,6 +162,12 @@ def bytes_table(capacity: int) -> str:
             f"| {r['bytes_per_transition'] / base:.2f} | {r['arrays_mb']:.0f} "
             f"| {r['rss_mb']:.0f} | {r['peak_rss_mb']:.0f} | {r['update_s']:.1f} |"
         )
+    largest = max(results[1:], key=lambda r: r["bytes_per_transition"], default=results[0])
+    lines += [
+        "",
+        f"the largest buffer per stored transition: {names.get(largest['kind'], largest['kind'])}"
+        f", {largest['bytes_per_transition'] / base:.2f}x SB3's ReplayBuffer",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -192,6 +198,7 @@ def soak_table(steps: int, capacity: int) -> str:
         "| growth once full | wall (s) |",
         "|---|---|---|---|---|---|",
     ]
+    growths: dict[str, float] = {}
     for kind in ("lcer-rm", "lcer-cc", "nmer"):
         start = time.perf_counter()
         out = subprocess.run(
@@ -207,6 +214,9 @@ def soak_table(steps: int, capacity: int) -> str:
             f"| {100 * growth:+.1f}% | {time.perf_counter() - start:.0f} |"
         )
         print(lines[-1], flush=True)
+        growths[kind] = growth
+    worst = max(growths, key=growths.__getitem__)
+    lines += ["", f"largest growth once full: {worst}, {100 * growths[worst]:+.1f}%"]
     return "\n".join(lines) + "\n"
 
 

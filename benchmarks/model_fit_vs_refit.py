@@ -71,12 +71,19 @@ def main() -> None:
     ]
     print(machine_line())
     lcer_rm_refit(data, 2000)  # first-call costs (faiss threads, allocations) out of the table
+    ratios = []
     for n in args.sizes:
         start = time.perf_counter()
         refit = lcer_rm_refit(data, n)
         fit, epochs = mbpo_fit(data, n)
         lines.append(f"| {n} | {refit:.2f} | {fit:.1f} ({epochs}) | {fit / refit:.0f}x |")
         print(lines[-1], f"[{time.perf_counter() - start:.0f} s wall]", flush=True)
+        ratios.append(fit / refit)
+    lines += [
+        "",
+        f"one MBPO model fit costs {min(ratios):.0f}x to {max(ratios):.0f}x one LCER-RM refit "
+        f"at n = {min(args.sizes):,} ... {max(args.sizes):,}",
+    ]
     table = "\n".join(lines)
     print("\n" + table)
     (RESULTS / "model_fit_vs_refit.md").write_text(machine_line() + "\n\n" + table + "\n")

@@ -29,6 +29,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import RESULTS, machine_line
 
+GRADIENT = "gradient steps (transfer, update, read-back)"
+
 
 class ExclusiveTimers:
     """Wall time per label, each excluding the labelled calls nested inside it."""
@@ -84,7 +86,7 @@ def instrument(timers: ExclusiveTimers, framework: str) -> None:
         return original_train(self, *args, **kwargs)
 
     sac.train = train_and_start
-    timers.wrap(sac, "train", "gradient steps (transfer, update, read-back)")
+    timers.wrap(sac, "train", GRADIENT)
     timers.wrap(sac, "_sample_action", "policy action")
     timers.wrap(MixupReplayBuffer, "sample", "buffer sample (mixup)")
     timers.wrap(MixupReplayBuffer, "add", "buffer insert")
@@ -146,6 +148,14 @@ def main() -> None:
             f"| {label} | {calls} | {seconds:.2f} | {1000 * seconds / args.steps:.2f} "
             f"| {100 * seconds / total:.1f}% |"
         )
+    gradient = timers.totals.get(GRADIENT, 0.0)
+    rest = [(label, seconds) for label, seconds in parts if label != GRADIENT]
+    label, seconds = rest[0] if rest else ("nothing", 0.0)
+    lines += [
+        "",
+        f"gradient steps {100 * gradient / total:.1f}% of an env step; the largest other part, "
+        f"{label}, {100 * seconds / total:.1f}%",
+    ]
     text = "\n".join(lines) + "\n"
     print(text)
     path = RESULTS / f"step_profile_{args.env}_{args.agent}_{args.framework}.md"
