@@ -101,6 +101,18 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_a_report_written_again_from_the_same_runs_has_the_same_figures(tmp_path):
+    """No date or random element ids in the figures: re-generating a committed report
+    changes only what its runs changed."""
+    write_runs(tmp_path / "runs")
+    for out in ("first", "second"):
+        assert main(["report", str(tmp_path / "runs"), "--out", str(tmp_path / out)]) == 0
+    for name in ("learning_curves.png", "learning_curves.svg"):
+        first = (tmp_path / "first" / name).read_bytes()
+        assert first == (tmp_path / "second" / name).read_bytes(), name
+    assert b"<dc:date>" not in (tmp_path / "first" / "learning_curves.svg").read_bytes()
+
+
 def test_a_folder_without_suite_file_reports_every_run_at_its_last_step(tmp_path):
     write_runs(tmp_path, suite=False)
     main(["report", str(tmp_path)])

@@ -99,9 +99,15 @@ def compute_time_figure(
 
 
 def _save(fig, out: Path, stem: str) -> list[Path]:
+    """PNG and SVG. The SVG gets no creation date and element ids salted with a constant
+    (matplotlib's default salt is random), so that a report written again from the same
+    runs is the same file, and a commit of it changes only what the runs changed."""
+    import matplotlib
+
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / f"{stem}.png", out / f"{stem}.svg"]
-    for path in paths:
-        fig.savefig(path, dpi=120)
+    png, svg = out / f"{stem}.png", out / f"{stem}.svg"
+    with matplotlib.rc_context({"svg.hashsalt": "lcer-report"}):
+        fig.savefig(png, dpi=120)
+        fig.savefig(svg, dpi=120, metadata={"Date": None})
     fig.clf()
-    return paths
+    return [png, svg]
