@@ -19,6 +19,7 @@ from conftest import default_sigint
 
 from lcer.cli import main as cli_main
 from lcer.experiments.jobs import ComputeTimeJob
+from lcer.experiments.status import median_rate
 from lcer.experiments.suite import (
     builtin_suites,
     check_same_suite,
@@ -579,6 +580,28 @@ def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsy
     printed = capsys.readouterr().out
     assert f"core1/{env}_lcer-rm_s0" in printed
     assert "4 runs: 1 finished, 1 stopped, 2 pending" in printed
+
+
+def test_suite_status_estimates_from_a_runs_typical_stretch_not_its_slowed_ones(tmp_path):
+    """A long run on a shared machine has stretches slowed by other work; the time still to
+    come is estimated from its median stretch between evaluations, not its mean rate."""
+    suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    # 0.5 s a step up to the first row (warm-up, compilation), then 0.1 s a step, but the
+    # stretch 100 -> 200 slowed tenfold: a mean rate of 170 / 400 = 0.425 s a step
+    walls = {100: 50.0, 200: 150.0, 300: 160.0, 400: 170.0}
+    _fake_run(out, f"{env}_sac_s0", walls, checkpoint=400)
+    statuses = {s.name: s for s in suite_status(suite, out=out)}
+    stopped = statuses[f"{env}_sac_s0"]
+    assert stopped.rate_s == pytest.approx(0.1)
+    assert stopped.remaining_s == pytest.approx(0.1 * 200)  # from its checkpoint at 400
+    assert statuses[f"{env}_sac_s1"].remaining_s == pytest.approx(0.1 * 600)  # its peer's rate
+    assert statuses[f"{env}_lcer-rm_s0"].remaining_s is None
+    # one row has no stretch between evaluations; rows without a wall time are left out
+    assert median_rate([{"timesteps": 100.0, "wall_time_s": 10.0}]) is None
+    nan = float("nan")
+    rows = [{"timesteps": t, "wall_time_s": w} for t, w in ((100, 10), (200, nan), (300, 30))]
+    assert median_rate(rows) == pytest.approx(0.1)
 
 
 def test_suite_status_says_when_no_run_has_a_rate_to_estimate_from(tmp_path, capsys):

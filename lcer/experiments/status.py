@@ -9,8 +9,10 @@ checkpoint names and run locks, never a model or a buffer, so it is safe beside 
 
 from __future__ import annotations
 
+import statistics
 import time
 from dataclasses import dataclass, replace
+from itertools import pairwise
 from pathlib import Path
 
 from lcer.experiments.jobs import ComputeTimeJob, Job, TrainJob
@@ -32,6 +34,7 @@ class RunStatus:
     last_step: int = 0  # the last evaluated step
     resume_step: int = 0  # where a resume starts: the newest checkpoint (0: from the start)
     wall_time_s: float = 0.0  # training wall time of the rows so far
+    rate_s: float | None = None  # wall seconds per step of a typical stretch (median_rate)
     error: str = ""  # why the last attempt failed
     remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
     folder: str = ""  # the suite folder below ``out`` that holds the run ("": ``out`` itself)
@@ -90,6 +93,7 @@ def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
         status,
         last_step=int(last.get("timesteps", 0)),
         wall_time_s=wall if wall == wall else 0.0,
+        rate_s=median_rate(rows),
         mismatch=job.mismatch(folder) or "",
     )
     if run.finished_state() is not None:
@@ -108,6 +112,23 @@ def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
     return replace(status, state=state, resume_step=resume_step, error=error)
 
 
+def median_rate(rows: list[dict[str, float]]) -> float | None:
+    """Wall seconds per step over the median stretch between two evaluation rows.
+
+    A long run on a shared machine has stretches slowed by other work (a test run, a CI
+    run): its mean rate carries them into every estimate, its median stretch does not. The
+    stretch before the first row (warm-up, compilation) is left out. ``None`` with fewer
+    than two rows that carry a wall time."""
+    walls = [(row["timesteps"], row.get("wall_time_s", float("nan"))) for row in rows]
+    points = [(float(step), float(wall)) for step, wall in walls if wall == wall]
+    rates = [
+        (wall - wall_before) / (step - step_before)
+        for (step_before, wall_before), (step, wall) in pairwise(points)
+        if step > step_before and wall > wall_before
+    ]
+    return float(statistics.median(rates)) if rates else None
+
+
 def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
     """The run's rows; a row that its trainer is appending at this instant reads as half a
     line, so a failed read is tried again a moment later."""
@@ -124,28 +145,35 @@ def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
 def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
     """Each job's state, in the suite's order, with the time it still needs on one core.
 
-    The rate is the run's own (its wall time over its steps so far), or for a run not begun the
-    pooled rate of the folder's runs of the same env and agent; a run still without one has
-    ``remaining_s = None``. A run kept in a suite folder below ``out`` (one suite per core) is
-    found there. A running run goes on from its last step, a stopped or failed one
-    from its newest checkpoint. Rates measured beside other work are slower than a quiet core's,
-    so the estimate errs long."""
+    The rate is the run's own (:func:`median_rate`, or its wall time over its steps while it
+    has a single row), or for a run not begun the median of the rates of the folder's runs of
+    the same env and agent; a run still without one has ``remaining_s = None``. A run kept in a
+    suite folder below ``out`` (one suite per core) is found there. A running run goes on from
+    its last step, a stopped or failed one from its newest checkpoint. The estimate is that of
+    a machine as busy as in a run's typical stretch; stretches slowed by other work to come
+    make it err short."""
     folders = suite_folders(out)
     statuses = [run_status(job, out, folders) for job in jobs]
+
+    def own_rate(status: RunStatus) -> float | None:
+        if status.rate_s is not None:
+            return status.rate_s
+        if status.last_step > 0 and status.wall_time_s > 0:
+            return status.wall_time_s / status.last_step
+        return None
+
     pooled: dict[tuple[str, str], list[float]] = {}
     for status in statuses:
-        if status.last_step > 0 and status.wall_time_s > 0:
-            seconds_steps = pooled.setdefault((status.env, status.agent), [0.0, 0.0])
-            seconds_steps[0] += status.wall_time_s
-            seconds_steps[1] += status.last_step
+        rate = own_rate(status)
+        if rate is not None:
+            pooled.setdefault((status.env, status.agent), []).append(rate)
     estimated = []
     for status in statuses:
         if status.state == "finished":
             estimated.append(replace(status, remaining_s=0.0))
             continue
-        own = status.wall_time_s / status.last_step if status.last_step > 0 else None
-        seconds, steps = pooled.get((status.env, status.agent), (0.0, 0.0))
-        rate = own if own and own > 0 else (seconds / steps if steps > 0 else None)
+        peers = pooled.get((status.env, status.agent))
+        rate = own_rate(status) or (float(statistics.median(peers)) if peers else None)
         start = status.last_step if status.state == "running" else status.resume_step
         remaining = None if rate is None else rate * max(status.steps - start, 0)
         estimated.append(replace(status, remaining_s=remaining))
