@@ -119,8 +119,9 @@ def median_rate(rows: list[dict[str, float]]) -> float | None:
     run): its mean rate carries them into every estimate, its median stretch does not. The
     stretch before the first row (warm-up, compilation) is left out. ``None`` with fewer
     than two rows that carry a wall time."""
-    walls = [(row["timesteps"], row.get("wall_time_s", float("nan"))) for row in rows]
-    points = [(float(step), float(wall)) for step, wall in walls if wall == wall]
+    nan = float("nan")
+    walls = [(row.get("timesteps", nan), row.get("wall_time_s", nan)) for row in rows]
+    points = [(float(step), float(wall)) for step, wall in walls if step == step and wall == wall]
     rates = [
         (wall - wall_before) / (step - step_before)
         for (step_before, wall_before), (step, wall) in pairwise(points)
