@@ -1,11 +1,13 @@
 """Harness overhead: ``lcer train`` against a bare SBX ``SAC.learn`` doing the same work.
 
 Hopper-v5 with ``sac-utd20`` (Table B.2's UTD), the preset's 5000 warm-up steps, then
-``--after`` steps of training (default 2000, i.e. 40 000 gradient steps). ``lcer train`` adds
-its evaluations (preset: every 5000 steps and at the end, 10 episodes), checkpoints of model
-and replay buffer, TensorBoard logging and ``progress.csv``. Both runs are timed in this
-process, one after the other (the order alternates between repeats), with the same seed and
-hyperparameters, after a warm-up run that compiles the JAX training step once.
+``--after`` steps of training (default 2000, i.e. 40 000 gradient steps): ``SAC.learn(5000 +
+after)`` against ``lcer train --steps after`` (today's protocol plays the warm-up first and
+does not count it), and the script checks that both made the same number of gradient steps.
+``lcer train`` adds its evaluations (every 1000 steps, 10 episodes), the checkpoint of model
+and replay buffer at the end, TensorBoard logging and ``progress.csv``. Both runs are timed
+in this process, one after the other (the order alternates between repeats), with the same
+seed and hyperparameters, after a warm-up run that compiles the JAX training step once.
 
     python benchmarks/harness_overhead.py [--after 2000] [--repeats 1]
 """
@@ -25,8 +27,9 @@ from _common import RESULTS, machine_line
 ENV, AGENT = "Hopper-v5", "sac-utd20"
 
 
-def bare_run(steps: int, seed: int) -> float:
-    """SBX SAC with the resolved lcer config, no callback, no evaluation, no files."""
+def bare_run(steps: int, seed: int) -> tuple[float, int]:
+    """SBX SAC with the resolved lcer config, ``steps`` env steps with the warm-up among
+    them, no callback, no evaluation, no files: (seconds, gradient steps)."""
     from lcer.config import resolve_config
     from lcer.envs import make_env
     from lcer.training import build_model
@@ -35,14 +38,15 @@ def bare_run(steps: int, seed: int) -> float:
     start = time.perf_counter()
     model = build_model(config, make_env(ENV))
     model.learn(steps)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, int(model._n_updates)
 
 
-def harness_run(steps: int, seed: int, out: Path) -> tuple[float, dict]:
+def harness_run(after: int, seed: int, out: Path) -> tuple[float, dict]:
+    """``lcer train`` for ``after`` policy steps, its warm-up played first and not counted."""
     from lcer.training import train
 
     start = time.perf_counter()
-    result = train(ENV, AGENT, steps=steps, seed=seed, out=out, progress=False)
+    result = train(ENV, AGENT, steps=after, seed=seed, out=out, progress=False)
     return time.perf_counter() - start, result.rows[-1]
 
 
@@ -56,26 +60,40 @@ def main(argv: list[str] | None = None) -> int:
     steps = env_preset(ENV)["learning_starts"] + args.after
     print(machine_line())
     print(f"{ENV} {AGENT}: {steps} steps ({args.after} after learning starts)", flush=True)
-    bare_times, harness_times = [], []
+    bare_times: list[float] = []
+    harness_times: list[float] = []
+    updates: list[tuple[str, int]] = []
     # XLA caches compiled programs in-process: compile once before timing, so that neither
     # run pays it (otherwise the first one is ~5% slower)
-    warmup = bare_run(env_preset(ENV)["learning_starts"] + 50, seed=99)
+    warmup, _ = bare_run(env_preset(ENV)["learning_starts"] + 50, seed=99)
     print(f"  warm-up (JIT compile): {warmup:.1f} s", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             order = ("bare", "lcer") if repeat % 2 == 0 else ("lcer", "bare")
             for which in order:
                 if which == "bare":
-                    bare_times.append(bare_run(steps, seed=repeat))
-                    print(f"  bare SAC.learn: {bare_times[-1]:.1f} s", flush=True)
+                    seconds, n_updates = bare_run(steps, seed=repeat)
+                    bare_times.append(seconds)
+                    updates.append(("bare SAC.learn", n_updates))
+                    print(f"  bare SAC.learn: {seconds:.1f} s ({n_updates} gradient steps)")
                     continue
-                seconds, last = harness_run(steps, repeat, Path(tmp) / f"r{repeat}")
+                seconds, last = harness_run(args.after, repeat, Path(tmp) / f"r{repeat}")
                 harness_times.append(seconds)
+                updates.append(("lcer train", int(last["gradient_steps"])))
                 print(
                     f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
                     f"steps, eval {last['eval_mean']:.0f})",
                     flush=True,
                 )
+    # lcer train's last row is written in its last step's callback, before that step's
+    # training call: its count lags the bare run's by one call's gradient steps
+    from lcer.config import resolve_config
+
+    per_call = resolve_config(ENV, AGENT, {"steps": args.after}).gradient_steps
+    bare_n = {n for who, n in updates if who == "bare SAC.learn"}
+    lcer_n = {n for who, n in updates if who == "lcer train"}
+    if len(bare_n) != 1 or len(lcer_n) != 1 or min(bare_n) - min(lcer_n) not in (0, per_call):
+        raise SystemExit(f"the two runs did different work: {sorted(updates)} gradient steps")
     bare, harness = min(bare_times), min(harness_times)
     ratio = harness / bare
     table = "\n".join(
