@@ -62,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{ENV} {AGENT}: {steps} steps ({args.after} after learning starts)", flush=True)
     bare_times: list[float] = []
     harness_times: list[float] = []
-    updates: list[tuple[str, int]] = []
+    bare_updates: set[int] = set()
+    harness_updates: set[int] = set()
     # XLA caches compiled programs in-process: compile once before timing, so that neither
     # run pays it (otherwise the first one is ~5% slower)
     warmup, _ = bare_run(env_preset(ENV)["learning_starts"] + 50, seed=99)
@@ -74,12 +75,12 @@ def main(argv: list[str] | None = None) -> int:
                 if which == "bare":
                     seconds, n_updates = bare_run(steps, seed=repeat)
                     bare_times.append(seconds)
-                    updates.append(("bare SAC.learn", n_updates))
+                    bare_updates.add(n_updates)
                     print(f"  bare SAC.learn: {seconds:.1f} s ({n_updates} gradient steps)")
                     continue
                 seconds, last = harness_run(args.after, repeat, Path(tmp) / f"r{repeat}")
                 harness_times.append(seconds)
-                updates.append(("lcer train", int(last["gradient_steps"])))
+                harness_updates.add(int(last["gradient_steps"]))
                 print(
                     f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
                     f"steps, eval {last['eval_mean']:.0f})",
@@ -90,10 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     from lcer.config import resolve_config
 
     per_call = resolve_config(ENV, AGENT, {"steps": args.after}).gradient_steps
-    bare_n = {n for who, n in updates if who == "bare SAC.learn"}
-    lcer_n = {n for who, n in updates if who == "lcer train"}
-    if len(bare_n) != 1 or len(lcer_n) != 1 or min(bare_n) - min(lcer_n) not in (0, per_call):
-        raise SystemExit(f"the two runs did different work: {sorted(updates)} gradient steps")
+    lags = {b - h for b in bare_updates for h in harness_updates}
+    if not lags <= {0, per_call}:
+        raise SystemExit(
+            f"the two runs did different work: bare {sorted(bare_updates)}, lcer train "
+            f"{sorted(harness_updates)} gradient steps"
+        )
     bare, harness = min(bare_times), min(harness_times)
     ratio = harness / bare
     table = "\n".join(

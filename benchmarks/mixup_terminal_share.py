@@ -59,14 +59,14 @@ def lcer_rm_over(buffer, data: dict, env_id: str):
         termination_fn=env_id,
         seed=0,
     )
-    lcer.observations[:n, 0] = data["obs"]
-    lcer.next_observations[:n, 0] = data["next_obs"]
-    lcer.actions[:n, 0] = data["actions"]
-    lcer.rewards[:n, 0] = data["rewards"]
-    lcer.dones[:n, 0] = data["dones"]
-    lcer.timeouts[:n, 0] = data["timeouts"]
-    lcer.pos, lcer.full = 0, True
-    lcer._pending_rows = list(range(n))
+    lcer.extend(
+        data["obs"],
+        data["next_obs"],
+        data["actions"],
+        data["rewards"],
+        data["dones"],
+        data["timeouts"],
+    )
     lcer.cluster_update()
     return lcer
 
