@@ -39,6 +39,8 @@ PROGRESS_COLUMNS = [
     "cluster_updates",
     "cluster_update_time_s",
     "nonfinite_skipped",  # transitions the buffer dropped for NaN or inf (nonfinite="skip")
+    "eval_time_s",  # wall time spent in evaluations so far (this row's included)
+    "checkpoint_time_s",  # ... and in writing checkpoints (empty: resumed from an older lcer)
     "eval_mean",
     "eval_std",
     "eval_median",
@@ -48,6 +50,8 @@ PROGRESS_COLUMNS = [
     "eval_length",
     "eval_success_rate",
 ]
+# the harness's own wall time, summed over the run: progress columns and checkpoint state keys
+SPENT_KEYS = ("eval_time_s", "checkpoint_time_s")
 # the default wall-time safety net between scheduled checkpoints (training.run_training): a
 # UTD-20 Walker2d or Ant run spends about 12 min per 5k-step interval alone on a core, 27 beside
 # other work

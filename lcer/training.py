@@ -7,6 +7,7 @@ evaluation, the checkpoints and the progress bar at exact step counts.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass
@@ -25,7 +26,13 @@ from lcer.evaluation import episode_seeds, evaluate
 from lcer.exact_resume import RESUME_STATE, EpisodeRecorder, capture, restore
 from lcer.learners import LEARNERS
 from lcer.registry import load
-from lcer.rundir import SAFETY_CHECKPOINT_MINUTES, VEC_NORMALIZE, RunDirectory, default_run_name
+from lcer.rundir import (
+    SAFETY_CHECKPOINT_MINUTES,
+    SPENT_KEYS,
+    VEC_NORMALIZE,
+    RunDirectory,
+    default_run_name,
+)
 from lcer.signals import StopRequest, stop_at_a_safe_point
 from lcer.termination import never_terminates, termination_fn_for
 
@@ -294,12 +301,15 @@ def _train_in(
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"
         env = _normalized(env, config, None)
     start_step, start_env_step, wall_offset, resumed_from = 0, 0, 0.0, None
+    spent = dict.fromkeys(SPENT_KEYS, 0.0)
     loaded = _load_newest_intact_checkpoint(config, run, env, algorithm) if resume else None
     checkpoint = None
     if loaded is not None:
         checkpoint, model, env = loaded
         state = run.checkpoint_state(checkpoint)
         start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
+        # NaN where an older lcer wrote the checkpoint: those totals are unknown from here on
+        spent = {key: float(state.get(key, math.nan)) for key in SPENT_KEYS}
         start_env_step = int(state.get("env_steps", start_step + config.warmup_offset))
         resumed_from = start_step
         _continue_where_it_stopped(model, checkpoint, run, config.seed + start_env_step)
@@ -311,7 +321,7 @@ def _train_in(
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     stop = StopRequest()
     callback = RunCallback(
-        config, run, eval_envs, wall_offset, progress, stop, resumed_from, 60.0 * minutes
+        config, run, eval_envs, wall_offset, progress, stop, resumed_from, 60.0 * minutes, spent
     )
     callbacks: Any = callback
     extra = config.agent_spec.method.callback
@@ -337,6 +347,7 @@ def _train_in(
                 "timesteps": config.steps,
                 "env_steps": config.total_env_steps,
                 "wall_time_s": callback.wall_time(),
+                **callback.spent_rounded(),
             }
         )
     finally:
@@ -515,6 +526,7 @@ class RunCallback(BaseCallback):
         stop: StopRequest | None = None,
         resumed_from: int | None = None,
         checkpoint_seconds: float = 0.0,
+        spent: dict[str, float] | None = None,
     ) -> None:
         super().__init__()
         self.config, self.run, self.eval_envs = config, run, eval_envs
@@ -530,9 +542,15 @@ class RunCallback(BaseCallback):
         self.bar: Any = None
         self.last_eval = float("nan")
         self._rate_mark: tuple[float, int, int] | None = None
+        # wall time in evaluations and in checkpoints, so far: what the harness adds to the
+        # learner's own loop (a resume carries the totals in the checkpoint's state)
+        self.spent = dict.fromkeys(SPENT_KEYS, 0.0) if spent is None else dict(spent)
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.session_start
+
+    def spent_rounded(self) -> dict[str, float]:
+        return {key: round(value, 3) for key, value in self.spent.items()}
 
     def _on_training_start(self) -> None:
         from tqdm.auto import tqdm
@@ -578,8 +596,10 @@ class RunCallback(BaseCallback):
         on disk always has a checkpoint at or after it."""
         step = self.num_timesteps - self.config.warmup_offset
         if step > 0 and step != self._saved_step:  # none in the warm-up: a resume starts over
+            started = time.perf_counter()
             state = {
                 "wall_time_s": round(self.wall_time(), 3),
+                **self.spent_rounded(),
                 "env_steps": int(self.num_timesteps),
                 "row": self._unwritten_rows[-1] if self._unwritten_rows else None,
                 # unscheduled (a stop's, or the wall-time net's): rotated out once superseded
@@ -593,6 +613,7 @@ class RunCallback(BaseCallback):
                 keep_every=self.config.keep_checkpoints_every,
             )
             self._saved_step, self._saved_at = step, time.perf_counter()
+            self.spent["checkpoint_time_s"] += self._saved_at - started
         for row in self._unwritten_rows:
             self.run.append_progress(row)
         self._unwritten_rows, self._checkpoint_due = [], False
@@ -614,6 +635,7 @@ class RunCallback(BaseCallback):
         self._rate_mark = (now, self.num_timesteps, self.model._n_updates)
 
     def _evaluate(self, step: int) -> None:
+        started = time.perf_counter()
         normalizer = self.model.get_vec_normalize_env()
 
         def policy(obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
@@ -623,6 +645,7 @@ class RunCallback(BaseCallback):
 
         seeds = episode_seeds(self.config.seed, step, len(self.eval_envs))
         summary = evaluate(policy, self.eval_envs, seeds).summary()
+        self.spent["eval_time_s"] += time.perf_counter() - started
         buffer = self.model.replay_buffer
         row = {
             "timesteps": step,
@@ -633,6 +656,7 @@ class RunCallback(BaseCallback):
             "cluster_updates": int(getattr(buffer, "n_cluster_updates", 0)),
             "cluster_update_time_s": round(float(getattr(buffer, "cluster_update_time", 0.0)), 4),
             "nonfinite_skipped": int(getattr(buffer, "n_nonfinite_skipped", 0)),
+            **self.spent_rounded(),
             **summary,
         }
         self.last_eval = summary["eval_mean"]

@@ -179,6 +179,16 @@ def test_resume_after_a_killed_process(tmp_path, how):
     assert run.progress_path.read_text().splitlines()[: len(before)] == before  # rows stay
     assert np.all(np.diff([r["gradient_steps"] for r in rows]) > 0)
     assert np.all(np.diff([r["wall_time_s"] for r in rows]) > 0)
+    # the harness's own time carries over the resume: one evaluation more per row, the
+    # checkpoints' total never falls, and both stay a part of the wall time
+    assert np.all(np.diff([r["eval_time_s"] for r in rows]) > 0)
+    assert np.all(np.diff([r["checkpoint_time_s"] for r in rows]) >= 0)
+    assert rows[-1]["checkpoint_time_s"] > 0
+    last = rows[-1]
+    assert last["eval_time_s"] + last["checkpoint_time_s"] < last["wall_time_s"]
+    finished = run.finished_state()
+    assert finished["eval_time_s"] >= last["eval_time_s"]
+    assert finished["checkpoint_time_s"] > last["checkpoint_time_s"]  # the last checkpoint
 
 
 def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):

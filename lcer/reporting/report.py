@@ -14,6 +14,7 @@ from lcer.reporting.pairs import pair_table
 from lcer.reporting.stats import SMOOTHING
 from lcer.reporting.tables import Table, build_table, tables_csv
 from lcer.reporting.thesis import THESIS_ENV, thesis_checkpoints, thesis_value
+from lcer.rundir import SPENT_KEYS
 
 VERSION_NOTE = (
     "The thesis ran gym's MuJoCo v2 tasks (mujoco-py), FetchReach-v1 and the PyBullet "
@@ -178,11 +179,14 @@ def _run_times(records: list[RunRecord]) -> list[str]:
         "Wall time of the run so far (training, evaluation and checkpoints; each run on one "
         "core), and the share of it spent in the cluster update (LCER's k-means, NMER's "
         "neighbour search, MBPO's model fits: Table 5.11's 'fit dynamics model', without "
-        "MBPO's rollouts), with the number of updates and their mean cost.",
+        "MBPO's rollouts), with the number of updates and their mean cost; then the shares "
+        "spent in evaluations and in writing checkpoints ('-': a run from an lcer that did not "
+        "time them).",
         "",
         "| env | agent | seed | steps | gradient steps | wall time: h | per 1k steps: min "
-        "| cluster updates | cluster update: s | per update: s | cluster update share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| cluster updates | cluster update: s | per update: s | cluster update share "
+        "| evaluation share | checkpoint share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(value: float, text: str) -> str:
@@ -202,6 +206,10 @@ def _run_times(records: list[RunRecord]) -> list[str]:
             cell(update, f"{update:.0f}"),
             cell(per_update, f"{per_update:.2f}"),
             cell(update / wall, f"{100 * update / wall:.1f}%"),
+            *(
+                cell(spent / wall, f"{100 * spent / wall:.1f}%")
+                for spent in (last.get(key, nan) for key in SPENT_KEYS)
+            ),
         ]
         lines.append(f"| {r.env} | {r.agent} | {r.seed} | {steps} | {' | '.join(cells)} |")
     return [*lines, ""]
