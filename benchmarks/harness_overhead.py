@@ -8,6 +8,9 @@ does not count it), and the script checks that both made the same number of grad
 and replay buffer at the end, TensorBoard logging and ``progress.csv``. Both runs are timed
 in this process, one after the other (the order alternates between repeats), with the same
 seed and hyperparameters, after a warm-up run that compiles the JAX training step once.
+The run's own timers (``eval_time_s``, ``checkpoint_time_s`` of its finished state) split
+``lcer train``'s time into evaluations, checkpoints and the rest, which is the learner's loop
+under lcer's callback: the overhead a user pays beyond the protocol's own work.
 
     python benchmarks/harness_overhead.py [--after 2000] [--repeats 1]
 """
@@ -19,6 +22,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -41,13 +46,17 @@ def bare_run(steps: int, seed: int) -> tuple[float, int]:
     return time.perf_counter() - start, int(model._n_updates)
 
 
-def harness_run(after: int, seed: int, out: Path) -> tuple[float, dict]:
-    """``lcer train`` for ``after`` policy steps, its warm-up played first and not counted."""
+def harness_run(after: int, seed: int, out: Path) -> tuple[float, dict, dict]:
+    """``lcer train`` for ``after`` policy steps, its warm-up played first and not counted:
+    (seconds, its last progress row, its finished state with the evaluations' and the
+    checkpoints' total wall time)."""
+    from lcer.rundir import RunDirectory
     from lcer.training import train
 
     start = time.perf_counter()
     result = train(ENV, AGENT, steps=after, seed=seed, out=out, progress=False)
-    return time.perf_counter() - start, result.rows[-1]
+    seconds = time.perf_counter() - start
+    return seconds, result.rows[-1], RunDirectory(result.run_dir).finished_state() or {}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -62,6 +71,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{ENV} {AGENT}: {steps} steps ({args.after} after learning starts)", flush=True)
     bare_times: list[float] = []
     harness_times: list[float] = []
+    spent: list[tuple[float, float]] = []  # per lcer run: (evaluations, checkpoints) in s
     bare_updates: set[int] = set()
     harness_updates: set[int] = set()
     # XLA caches compiled programs in-process: compile once before timing, so that neither
@@ -78,12 +88,14 @@ def main(argv: list[str] | None = None) -> int:
                     bare_updates.add(n_updates)
                     print(f"  bare SAC.learn: {seconds:.1f} s ({n_updates} gradient steps)")
                     continue
-                seconds, last = harness_run(args.after, repeat, Path(tmp) / f"r{repeat}")
+                seconds, last, state = harness_run(args.after, repeat, Path(tmp) / f"r{repeat}")
                 harness_times.append(seconds)
                 harness_updates.add(int(last["gradient_steps"]))
+                spent.append((float(state["eval_time_s"]), float(state["checkpoint_time_s"])))
                 print(
                     f"  lcer train:     {seconds:.1f} s ({int(last['gradient_steps'])} gradient "
-                    f"steps, eval {last['eval_mean']:.0f})",
+                    f"steps, eval {last['eval_mean']:.0f}; evaluations {spent[-1][0]:.1f} s, "
+                    f"checkpoints {spent[-1][1]:.1f} s)",
                     flush=True,
                 )
     # lcer train's last row is written in its last step's callback, before that step's
@@ -97,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
             f"the two runs did different work: bare {sorted(bare_updates)}, lcer train "
             f"{sorted(harness_updates)} gradient steps"
         )
-    bare, harness = min(bare_times), min(harness_times)
+    bare, best = min(bare_times), int(np.argmin(harness_times))
+    harness, (evaluations, checkpoints) = harness_times[best], spent[best]
+    rest = harness - evaluations - checkpoints  # the learner's loop under lcer's callback
     ratio = harness / bare
     table = "\n".join(
         [
@@ -107,10 +121,17 @@ def main(argv: list[str] | None = None) -> int:
             "|---|---|",
             f"| bare SBX `SAC.learn` | {bare:.1f} |",
             f"| `lcer train` (eval, checkpoints, logs) | {harness:.1f} |",
+            f"| of it: evaluations (every 1000 steps, 10 episodes) | {evaluations:.1f} |",
+            f"| of it: checkpoints (model and replay buffer) | {checkpoints:.1f} |",
+            f"| of it: the rest (training, callback, logs, set-up) | {rest:.1f} |",
             f"| ratio | {ratio:.3f} |",
+            f"| ratio without evaluations and checkpoints | {rest / bare:.3f} |",
         ]
     )
-    headline = f"lcer train / bare SAC.learn = {ratio:.3f} (target <= 1.10)"
+    headline = (
+        f"lcer train / bare SAC.learn = {ratio:.3f} (target <= 1.10); without its "
+        f"evaluations and checkpoints {rest / bare:.3f}"
+    )
     print()
     print(table)
     RESULTS.mkdir(exist_ok=True)
