@@ -57,13 +57,20 @@ def main() -> None:
             seed=0,
         )
         reps = -(-n // len(base["obs"]))
-        for key, arr in (("observations", "obs"), ("next_observations", "next_obs")):
-            tiled = np.tile(base[arr], (reps, 1))[:n]
-            getattr(buf, key)[:n, 0] = tiled + rng.normal(scale=1e-3, size=tiled.shape)
-        buf.actions[:n, 0] = np.tile(base["actions"], (reps, 1))[:n]
-        buf.rewards[:n, 0] = np.tile(base["rewards"], reps)[:n]
-        buf.pos = n
-        buf._pending_rows = list(range(n))
+        # the recorded stream tiled to n rows, jittered so that no two rows coincide
+        obs, next_obs = (
+            tiled + rng.normal(scale=1e-3, size=tiled.shape)
+            for tiled in (np.tile(base[key], (reps, 1))[:n] for key in ("obs", "next_obs"))
+        )
+        no_ends = np.zeros(n, dtype=bool)
+        buf.extend(
+            obs,
+            next_obs,
+            np.tile(base["actions"], (reps, 1))[:n],
+            np.tile(base["rewards"], reps)[:n],
+            no_ends,
+            no_ends,
+        )
         start = time.perf_counter()
         buf.cluster_update()
         cold = time.perf_counter() - start
