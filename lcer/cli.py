@@ -112,7 +112,8 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
         command.add_argument(
             "--seeds",
             type=_seed_list,
-            help="only these of the suite's seeds, in this order, e.g. 2,1",
+            help="only these seeds, in this order, e.g. 2,1; a seed the suite does not list "
+            "adds its runs (e.g. 3,4 for two more seeds of every cell asked)",
         )
     run.add_argument("--workers", type=int, help="local processes (default: one per core)")
     run.add_argument(
@@ -147,7 +148,7 @@ def _int_list(text: str, expected: str, least: int | None = None) -> list[int]:
 
 
 def _seed_list(text: str) -> list[int]:
-    return _int_list(text, "comma-separated integers, e.g. 1,2")
+    return _int_list(text, "comma-separated integers from 0, e.g. 1,2", least=0)
 
 
 def _core_list(text: str) -> list[int]:

@@ -103,11 +103,24 @@ def test_a_chosen_cell_runs_alone_and_the_full_suite_then_reuses_it(tmp_path, ca
     }
     with pytest.raises(ValueError, match="has no agent per, nmer; it has sac, lcer-rm"):
         run_suite(tiny_suite(tmp_path), out=out, agents=["per", "sac", "nmer"])
-    with pytest.raises(ValueError, match="has no seed 7; it has 0, 1"):
-        run_suite(tiny_suite(tmp_path), out=out, seeds=[7])
+    # a seed the suite does not list adds its runs, in the order asked, beside the suite's
+    more = load_suite(tiny_suite(tmp_path)).select("quick", ["lcer-rm"], [7, 1])
+    assert [job.name for job in more] == [
+        "InvertedPendulum-v5_lcer-rm_s7",
+        "InvertedPendulum-v5_lcer-rm_s1",
+    ]
+    assert more[0].overrides == more[1].overrides  # the same cell, only the seed differs
+    statuses = suite_status(tiny_suite(tmp_path), out=out, agents=["lcer-rm"], seeds=[1, 7])
+    assert [status.state for status in statuses] == [
+        "finished",
+        "pending",
+    ]
+    with pytest.raises(ValueError, match=r"seeds must be integers from 0, got \[-1\]"):
+        run_suite(tiny_suite(tmp_path), out=out, seeds=[-1])
     for flags, message in (
         (["--agents", "lcer-xx"], "has no agent lcer-xx"),
         (["--seeds", "1,x"], "expected comma-separated integers"),
+        (["--seeds", "-1"], "expected comma-separated integers from 0"),
         (["--agents", ","], "expected comma-separated names"),
     ):
         with pytest.raises(SystemExit) as exit_info:

@@ -30,7 +30,7 @@ import os
 import tomllib
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -104,18 +104,23 @@ class Suite:
         seeds: list[int] | None,
         envs: list[str] | None = None,
     ) -> list[Job]:
-        """The jobs of ``scale`` whose env, agent and seed were asked for (``None``: all); a
-        name or seed the suite does not have is an error that lists its own.
+        """The jobs of ``scale`` whose env, agent and seed were asked for (``None``: all); an
+        env or agent the suite does not have is an error that lists its own. A seed it does
+        not list adds the runs of that seed (more seeds for every cell asked, into the same
+        folder: a seed is no setting).
 
         They come in the suite's order (seed by seed, slowest agents first), except that
         asked seeds and envs come in the order asked: ``--envs Walker2d-v5,AntTruncated-v5``
         trains Walker2d first, where the suite file lists AntTruncated first."""
-        jobs = self.jobs(scale)
+        negative = [seed for seed in seeds or () if seed < 0]
+        if negative:
+            raise ValueError(f"seeds must be integers from 0, got {negative}")
+        more = [seed for seed in seeds or () if seed not in self.seeds]
+        jobs = replace(self, seeds=[*self.seeds, *more]).jobs(scale)
         known_agents = self.scale(scale).get("agents", self.agents)
         for asked, known, what in (
             (envs, self.envs, "env"),
             (agents, known_agents, "agent"),
-            (seeds, self.seeds, "seed"),
         ):
             missing = [item for item in asked or () if item not in known]
             if missing:
