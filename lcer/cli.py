@@ -113,7 +113,8 @@ def _suite_parser(sub: argparse._SubParsersAction) -> None:
             "--seeds",
             type=_seed_list,
             help="only these seeds, in this order, e.g. 2,1; a seed the suite does not list "
-            "adds its runs (e.g. 3,4 for two more seeds of every cell asked)",
+            "adds its runs (e.g. 3,4 for two more seeds of every cell asked), which later runs "
+            "and statuses of the folder include",
         )
     run.add_argument("--workers", type=int, help="local processes (default: one per core)")
     run.add_argument(

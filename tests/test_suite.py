@@ -115,6 +115,18 @@ def test_a_chosen_cell_runs_alone_and_the_full_suite_then_reuses_it(tmp_path, ca
         "finished",
         "pending",
     ]
+    # once run, such a seed's run belongs to the folder: a run without --seeds reuses (or
+    # resumes) it and status shows it; a run of a cell the suite lacks stays outside
+    added = run_suite(tiny_suite(tmp_path), out=out, workers=1, agents=["lcer-rm"], seeds=[7])
+    assert [(o.job.name, o.ok, o.skipped) for o in added] == [(more[0].name, True, False)]
+    (out / "InvertedPendulum-v5_per_s9").mkdir()
+    again = run_suite(tiny_suite(tmp_path), out=out, workers=1)
+    assert len(again) == 5 and all(o.skipped for o in again)
+    assert again[-1].job.name == more[0].name
+    assert [(s.name, s.state) for s in suite_status(tiny_suite(tmp_path), out=out)][-1] == (
+        more[0].name,
+        "finished",
+    )
     with pytest.raises(ValueError, match=r"seeds must be integers from 0, got \[-1\]"):
         run_suite(tiny_suite(tmp_path), out=out, seeds=[-1])
     for flags, message in (

@@ -392,8 +392,9 @@ def run_suite(
 
         cores = usable_cores(cores)
     suite.check(scale)
-    jobs = suite.select(scale, agents, seeds, envs)  # names a cell the suite lacks before any run
     out = results_folder(suite, scale, out)
+    # names a cell the suite lacks before any run
+    jobs = select_with_runs_found(suite, scale, agents, seeds, envs, out)
     out.mkdir(parents=True, exist_ok=True)
     with exclusive_use(out), sigterm_as_interrupt():  # a killed suite stops its workers
         return _run_suite_in(
@@ -416,6 +417,39 @@ def results_folder(suite: Suite, scale: str, out: str | Path | None) -> Path:
     return Path(out) if out is not None else Path("results") / f"{suite.name}-{scale}"
 
 
+def select_with_runs_found(
+    suite: Suite,
+    scale: str,
+    agents: list[str] | None,
+    seeds: list[int] | None,
+    envs: list[str] | None,
+    out: Path,
+) -> list[Job]:
+    """:meth:`Suite.select`, and without ``seeds`` also the runs that ``out`` (or a suite
+    folder below it) holds of the chosen cells with seeds the suite does not list: those an
+    earlier ``--seeds 3,4`` added, so that ``lcer suite run FOLDER`` resumes them and
+    ``status`` shows them."""
+    from lcer.experiments.status import suite_folders
+
+    jobs = suite.select(scale, agents, seeds, envs)
+    if seeds is not None or not out.is_dir():
+        return jobs
+    cells = {job.name.removesuffix(f"_s{job.seed}") for job in jobs}
+    found: set[str] = set()
+    more: set[int] = set()
+    for folder in suite_folders(out):
+        for path in folder.iterdir():
+            cell, marker, seed = path.name.rpartition("_s")
+            if marker and cell in cells and seed.isdigit() and int(seed) not in suite.seeds:
+                found.add(path.name)
+                more.add(int(seed))
+    if not more:
+        return jobs
+    return jobs + [
+        job for job in suite.select(scale, agents, sorted(more), envs) if job.name in found
+    ]
+
+
 def suite_status(
     suite: str | Path | Suite,
     *,
@@ -430,8 +464,8 @@ def suite_status(
     from lcer.experiments.status import job_statuses
 
     suite = suite if isinstance(suite, Suite) else load_suite(suite)
-    jobs = suite.select(scale, agents, seeds, envs)
     out = results_folder(suite, scale, out)
+    jobs = select_with_runs_found(suite, scale, agents, seeds, envs, out)
     if not out.is_dir():
         raise ValueError(f"results folder {str(out)!r} does not exist (no run has started)")
     recorded = out / SUITE_FILE
