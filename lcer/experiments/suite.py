@@ -440,7 +440,9 @@ def select_with_runs_found(
     for folder in suite_folders(out):
         for path in folder.iterdir():
             cell, marker, seed = path.name.rpartition("_s")
-            if marker and cell in cells and seed.isdigit() and int(seed) not in suite.seeds:
+            if not (marker and cell in cells and seed.isdigit() and path.is_dir()):
+                continue
+            if int(seed) not in suite.seeds:
                 found.add(path.name)
                 more.add(int(seed))
     if not more:
