@@ -8,8 +8,9 @@ does not count it), and the script checks that both made the same number of grad
 and replay buffer at the end, TensorBoard logging and ``progress.csv``. Both runs are timed
 in this process, one after the other (the order alternates between repeats), with the same
 seed and hyperparameters, after a warm-up run that compiles the JAX training step once.
-Each run is timed in wall and in CPU seconds of this process: beside other work on the core,
-the wall time of one run varies by 10% and more, its CPU time much less. The run's own timers
+Each run is timed in wall and in CPU seconds of this process: beside other work, the wall
+time of one run varies by 10% from repeat to repeat, and where the process has its core to
+itself its CPU time varies with it (a slower core, not a shared one). The run's own timers
 (``eval_time_s``, ``checkpoint_time_s`` of its finished state) give the share of ``lcer
 train``'s wall time spent in evaluations and checkpoints.
 
@@ -34,8 +35,8 @@ ENV, AGENT = "Hopper-v5", "sac-utd20"
 
 
 def clocks() -> tuple[float, float]:
-    """(wall, CPU) seconds: this process' CPU time is what a neighbour's load on the core
-    changes least, so it is the figure to compare beside other work."""
+    """(wall, CPU) seconds: the two differ where another process takes time from this
+    one's core, and agree where the core is only slowed by the work beside it."""
     return time.perf_counter(), time.process_time()
 
 
