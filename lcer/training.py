@@ -523,16 +523,16 @@ class RunCallback(BaseCallback):
         eval_envs: list[Any],
         wall_offset: float,
         progress: bool,
-        stop: StopRequest | None = None,
-        resumed_from: int | None = None,
-        checkpoint_seconds: float = 0.0,
-        spent: dict[str, float] | None = None,
+        stop: StopRequest,
+        resumed_from: int | None,
+        checkpoint_seconds: float,
+        spent: dict[str, float],
     ) -> None:
         super().__init__()
         self.config, self.run, self.eval_envs = config, run, eval_envs
-        self.stop = stop or StopRequest()
+        self.stop = stop
         self._saved_step = resumed_from  # the step of the newest checkpoint on disk
-        self.checkpoint_seconds = checkpoint_seconds  # 0: scheduled checkpoints only
+        self.checkpoint_seconds = checkpoint_seconds  # 0 or less: scheduled checkpoints only
         self._saved_at = time.perf_counter()
         self._checkpoint_due = False
         self._unwritten_rows: list[dict[str, Any]] = []  # rows wait for their checkpoint
@@ -544,7 +544,7 @@ class RunCallback(BaseCallback):
         self._rate_mark: tuple[float, int, int] | None = None
         # wall time in evaluations and in checkpoints, so far: what the harness adds to the
         # learner's own loop (a resume carries the totals in the checkpoint's state)
-        self.spent = dict.fromkeys(SPENT_KEYS, 0.0) if spent is None else dict(spent)
+        self.spent = dict(spent)
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.session_start
@@ -664,6 +664,9 @@ class RunCallback(BaseCallback):
             if not np.isnan(value):
                 self.logger.record(f"eval/{key.removeprefix('eval_')}", value)
         self.logger.record("time/cluster_update_time_s", row["cluster_update_time_s"])
+        for key in SPENT_KEYS:  # unknown (NaN) after a resume from an older lcer's checkpoint
+            if not math.isnan(self.spent[key]):
+                self.logger.record(f"time/{key}", round(self.spent[key], 3))
         self.logger.record("buffer/nonfinite_skipped", row["nonfinite_skipped"])
         self.logger.dump(step)
         if step % self.config.checkpoint_every == 0 or step == self.config.steps:

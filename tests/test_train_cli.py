@@ -1,6 +1,7 @@
 """``lcer train`` / ``lcer enjoy`` end to end: every agent, resume after a kill, seeding,
 bad input. Runs are tiny (a few hundred steps, small networks) to keep the suite fast."""
 
+import json
 import os
 import signal
 import subprocess
@@ -92,7 +93,9 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
         assert rows[-1]["cluster_updates"] > 0 and rows[-1]["cluster_update_time_s"] > 0
         assert config.gradient_steps == 2
     assert run.final_model_path.is_file() and run.finished_state()["finished"]
-    assert _tensorboard_tags(run.tensorboard_dir) >= {"eval/mean", "eval/iqr"}
+    assert _tensorboard_tags(run.tensorboard_dir) >= {
+        "eval/mean", "eval/iqr", "time/eval_time_s", "time/checkpoint_time_s"
+    }  # fmt: skip
     assert len(run.checkpoints()) == 2
     assert (run.latest_checkpoint() / "replay_buffer.pkl").is_file()
 
@@ -132,8 +135,8 @@ def _wait_for_rows(path, n, process, timeout=120):
     raise AssertionError("the run did not write its rows in time")
 
 
-@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
-def test_resume_after_a_killed_process(tmp_path, how):
+def _interrupted_run(tmp_path, how):
+    """A 1 200-step run stopped by the signal ``how`` after its second row."""
     args = [
         sys.executable,
         "-m",
@@ -170,6 +173,12 @@ def test_resume_after_a_killed_process(tmp_path, how):
         assert f"lcer train --resume {run.path}" in stderr
     else:
         assert process.returncode == -signal.SIGKILL
+    return run
+
+
+@pytest.mark.parametrize("how", [signal.SIGKILL, signal.SIGTERM, signal.SIGINT])
+def test_resume_after_a_killed_process(tmp_path, how):
+    run = _interrupted_run(tmp_path, how)
     before = run.progress_path.read_text().splitlines()
     assert 3 <= len(before) < 7  # header + at least two rows, unfinished
     assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
@@ -189,6 +198,28 @@ def test_resume_after_a_killed_process(tmp_path, how):
     finished = run.finished_state()
     assert finished["eval_time_s"] >= last["eval_time_s"]
     assert finished["checkpoint_time_s"] > last["checkpoint_time_s"]  # the last checkpoint
+
+
+def test_resume_from_a_checkpoint_without_the_harness_timers(tmp_path):
+    """An older lcer's checkpoint has no timer totals: the resumed rows leave them unknown
+    instead of restarting them from zero, and the wall time still carries over."""
+    run = _interrupted_run(tmp_path, signal.SIGTERM)
+    checkpoint = run.latest_checkpoint()
+    state_path = checkpoint / "state.json"
+    record = json.loads(state_path.read_text())
+    for key in ("eval_time_s", "checkpoint_time_s"):
+        assert key in record, record
+        del record[key]
+    state_path.write_text(json.dumps(record) + "\n")
+    kept = len(run.read_progress())
+    assert main(["train", "--resume", str(run.path), "--no-progress"]) == 0
+    rows = run.read_progress()
+    assert [r["timesteps"] for r in rows] == [200, 400, 600, 800, 1000, 1200]
+    assert all(r["eval_time_s"] > 0 for r in rows[:kept])
+    assert all(np.isnan(r["eval_time_s"]) for r in rows[kept:])
+    assert all(np.isnan(r["checkpoint_time_s"]) for r in rows[kept:])
+    assert np.all(np.diff([r["wall_time_s"] for r in rows]) > 0)
+    assert np.isnan(run.finished_state()["eval_time_s"])
 
 
 def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
