@@ -16,10 +16,9 @@ import scipy.sparse as sp
 from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
 from sklearn.neighbors import NearestNeighbors
 
+from lcer.options import KMEANS_BACKENDS, MINIBATCH_BACKENDS
 from lcer.seeding import child_seed
 
-KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
-MINIBATCH_BACKENDS = ("sculley", "sklearn")
 KNN_BACKENDS = ("faiss", "sklearn")
 ASSIGN_BACKENDS = ("auto", "faiss", "numpy")
 # below this many query rows numpy's matmul beats faiss' search (benchmarks/refit_scale.py)

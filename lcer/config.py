@@ -16,7 +16,15 @@ from typing import Any
 
 from lcer.envs import check_env_id
 from lcer.learners import ALGOS, Learner, learner, run_label, split_run_label
-from lcer.options import GOAL_STATISTICS, INSERT_MODES, NONFINITE_POLICIES, PRIORITY_REFRESH
+from lcer.options import (
+    GOAL_STATISTICS,
+    INSERT_MODES,
+    KMEANS_BACKENDS,
+    LABEL_MODES,
+    MINIBATCH_BACKENDS,
+    NONFINITE_POLICIES,
+    PRIORITY_REFRESH,
+)
 from lcer.presets import AgentSpec, env_preset, parse_agent
 
 MIXUP_REWARDS = ("faithful", "action-cost")
@@ -112,6 +120,22 @@ class RunConfig:
         "mixup agents: 'faithful' (the thesis: mix rewards as stored) or "
         "'action-cost' (mix them without the task's control cost -w|a|^2, which each "
         "synthetic transition then pays for its own action; not the thesis)",
+    )
+    kmeans_backend: str = _own(
+        "lloyd",  # what every run written before this field had
+        "LCER-RM's k-means: 'lloyd' (ours, numpy; the default), 'faiss', or 'sklearn' "
+        "(scikit-learn's KMeans, the thesis' code)",
+    )
+    minibatch_backend: str = _own(
+        "sculley",  # what every run written before this field had
+        "LCER-CC's mini-batch k-means: 'sculley' (ours, vectorized Algorithm C.7; the "
+        "default) or 'sklearn' (MiniBatchKMeans.partial_fit, the thesis' code)",
+    )
+    label_mode: str = _own(
+        "stored",  # what every run written before this field had
+        "LCER-CC's cluster of a sampled transition: 'stored' (the label it entered the "
+        "cluster statistics with; the default) or 'predict' (asked of the k-means for each "
+        "sample, as the thesis' code)",
     )
     insert: str = _own(
         "step",  # what a run written before this field had
@@ -388,6 +412,7 @@ def validate(config: RunConfig) -> None:
             f"mixup_reward {config.mixup_reward!r} applies to the mixup agents without HER "
             f"(lcer-rm, lcer-cc, nmer), not {config.agent!r}"
         )
+    _check_clustering(config)
     if config.insert not in INSERT_MODES:
         raise ValueError(f"insert must be one of {INSERT_MODES}, got {config.insert!r}")
     if config.insert == "episode" and config.agent_spec.her:
@@ -463,6 +488,28 @@ _PARSERS = {
 _TYPES = {"int": int, "float": float, "str": str}
 
 
+# each clustering setting: its choices, its default, and the LCER variant that reads it
+_CLUSTERING = {
+    "kmeans_backend": (KMEANS_BACKENDS, "lcer-rm"),
+    "minibatch_backend": (MINIBATCH_BACKENDS, "lcer-cc"),
+    "label_mode": (LABEL_MODES, "lcer-cc"),
+}
+
+
+def _check_clustering(config: RunConfig) -> None:
+    """A clustering setting must be one of its choices, and only the variant that reads it
+    may leave its default: anywhere else it would change nothing, silently."""
+    for name, (choices, method) in _CLUSTERING.items():
+        value = getattr(config, name)
+        if value not in choices:
+            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        if value != FIELDS[name].default and config.agent_spec.method.name != method:
+            raise ValueError(
+                f"{name} {value!r} applies to the {method} agents ({method}, her-{method}), "
+                f"not {config.agent!r}"
+            )
+
+
 def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
     """One ``--flag`` per ``RunConfig`` field; all default to ``None`` (= preset decides)."""
     for f in CLI_FIELDS:
@@ -479,6 +526,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "per_refresh": PRIORITY_REFRESH,
             "mixup_reward": MIXUP_REWARDS,
             "insert": INSERT_MODES,
+            **{name: choices for name, (choices, _) in _CLUSTERING.items()},
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

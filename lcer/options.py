@@ -21,4 +21,19 @@ PRIORITY_REFRESH = ("call", "step")
 # ``goal_statistics``: one running mean/std for both goals or one per key (lcer.normalization)
 GOAL_STATISTICS = ("shared", "per-key")
 
-__all__ = ["GOAL_STATISTICS", "INSERT_MODES", "NONFINITE_POLICIES", "PRIORITY_REFRESH"]
+# LCER's clustering (lcer.clustering, lcer.buffers.lcer); the first of each is ours, the
+# default, and the thesis' code is scikit-learn's k-means (``kmeans_backend``, LCER-RM) and
+# ``MiniBatchKMeans.partial_fit`` asked for each sample's label (LCER-CC)
+KMEANS_BACKENDS = ("lloyd", "faiss", "sklearn")
+MINIBATCH_BACKENDS = ("sculley", "sklearn")
+LABEL_MODES = ("stored", "predict")
+
+__all__ = [
+    "GOAL_STATISTICS",
+    "INSERT_MODES",
+    "KMEANS_BACKENDS",
+    "LABEL_MODES",
+    "MINIBATCH_BACKENDS",
+    "NONFINITE_POLICIES",
+    "PRIORITY_REFRESH",
+]

@@ -104,8 +104,12 @@ def _mbpo(config: RunConfig, her: bool) -> dict[str, Any]:
 def _lcer(variant: str) -> Callable[[RunConfig, bool], dict[str, Any]]:
     def kwargs(config: RunConfig, her: bool) -> dict[str, Any]:
         out: dict[str, Any] = {"variant": variant, "n_clusters": config.n_clusters}
+        if variant == "rm":
+            out["kmeans_backend"] = config.kmeans_backend
         if variant == "cc":
             out["alpha"] = config.alpha
+            out["minibatch_backend"] = config.minibatch_backend
+            out["label_mode"] = config.label_mode
         return {**out, **({"n_sampled_goal": config.n_sampled_goal} if her else {})}
 
     return kwargs
@@ -150,7 +154,7 @@ METHODS: tuple[ReplayMethod, ...] = (
         summary='`LCERReplayBuffer(variant="rm")`',
         schedule="the preset's UTD (Table B.2)",
         kwargs=_lcer("rm"),
-        settings=("n_clusters", "termination", "n_sampled_goal"),
+        settings=("n_clusters", "kmeans_backend", "termination", "n_sampled_goal"),
         her_buffer="her-lcer-rm",
         her_buffer_class="lcer.buffers.her:HerLCERReplayBuffer",
         her_summary='`HerLCERReplayBuffer(variant="rm")`',
@@ -169,7 +173,14 @@ METHODS: tuple[ReplayMethod, ...] = (
         summary='`LCERReplayBuffer(variant="cc")`',
         schedule="the preset's UTD",
         kwargs=_lcer("cc"),
-        settings=("n_clusters", "alpha", "termination", "n_sampled_goal"),
+        settings=(
+            "n_clusters",
+            "alpha",
+            "minibatch_backend",
+            "label_mode",
+            "termination",
+            "n_sampled_goal",
+        ),
         her_buffer="her-lcer-cc",
         her_buffer_class="lcer.buffers.her:HerLCERReplayBuffer",
         her_summary='`HerLCERReplayBuffer(variant="cc")`',

@@ -297,6 +297,20 @@ def test_a_per_config_written_before_per_refresh_reads_as_what_it_trained(
     assert RunConfig.from_json_file(path).per_refresh == refresh
 
 
+def test_a_config_written_before_the_clustering_settings_reads_as_what_it_trained(tmp_path):
+    # every LCER run before these fields clustered with the engineered defaults
+    for agent in ("lcer-rm", "lcer-cc"):
+        data = json.loads(resolve_config("Hopper-v5", agent, {}).to_json())
+        for key in ("kmeans_backend", "minibatch_backend", "label_mode"):
+            del data[key]
+        path = tmp_path / "config.json"
+        path.write_text(json.dumps(data))
+        config = RunConfig.from_json_file(path)
+        assert (config.kmeans_backend, config.minibatch_backend, config.label_mode) == (
+            "lloyd", "sculley", "stored"
+        )  # fmt: skip
+
+
 def test_a_given_eval_cadence_moves_the_preset_checkpoint_cadence_onto_it():
     config = resolve_config("Hopper-v5", "sac", {"eval_every": 3000})
     assert config.checkpoint_every == 6000  # 5000 rounded up to a multiple of 3000

@@ -100,6 +100,33 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
     assert (run.latest_checkpoint() / "replay_buffer.pkl").is_file()
 
 
+@pytest.mark.parametrize(
+    "agent,flags",
+    [
+        ("lcer-cc", ["--label-mode", "predict", "--minibatch-backend", "sklearn"]),
+        ("lcer-rm", ["--kmeans-backend", "sklearn"]),
+    ],
+)
+def test_the_thesis_clustering_is_a_run_setting(tmp_path, agent, flags):
+    """The thesis code's clustering reaches the run's config and the buffer it trains on."""
+    from stable_baselines3.common.save_util import load_from_pkl
+
+    from lcer.clustering import SklearnMiniBatchKMeans
+
+    run = _train(tmp_path, agent, *MIXUP, *flags)
+    config = run.config()
+    buffer = load_from_pkl(run.latest_checkpoint() / "replay_buffer.pkl")
+    if agent == "lcer-cc":
+        assert (config.label_mode, config.minibatch_backend) == ("predict", "sklearn")
+        assert buffer.model.label_mode == "predict"
+        assert isinstance(buffer.model.kmeans, SklearnMiniBatchKMeans)
+        assert buffer.model.kmeans.centers is not None  # it did fit
+    else:
+        assert config.kmeans_backend == "sklearn"
+        assert buffer.options.kmeans_backend == "sklearn"
+    assert run.read_progress()[-1]["cluster_updates"] > 0
+
+
 def test_sb3_framework_and_ant_truncated(tmp_path):
     run = _train(tmp_path, "lcer-rm", *MIXUP, "--framework", "sb3", env="AntTruncated-v5")
     assert run.config().framework == "sb3"
@@ -250,6 +277,15 @@ def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
             ["--env", "Hopper-v5", "--agent", "per", "--framework", "sb3", "--per-refresh", "call"],
             "SB3's PER writes priorities back after every gradient step",
         ),
+        (
+            ["--env", "Hopper-v5", "--agent", "lcer-rm", "--label-mode", "predict"],
+            "label_mode 'predict' applies to the lcer-cc agents (lcer-cc, her-lcer-cc), not",
+        ),
+        (
+            ["--env", "Hopper-v5", "--agent", "her-lcer-cc", "--kmeans-backend", "faiss"],
+            "kmeans_backend 'faiss' applies to the lcer-rm agents",
+        ),
+        (["--env", "Hopper-v5", "--agent", "lcer-cc", "--minibatch-backend", "x"], "invalid"),
         (["--env", "Pendulum-v1", "--agent", "lcer-rm"], "--termination never"),
         (["--env", "CartPole-v1", "--agent", "sac"], "Discrete action space"),
         (["--env", "Hopper-v5"], "--env and --agent are required"),

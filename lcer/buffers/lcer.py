@@ -19,18 +19,16 @@ from lcer.buffers.mixup import Transitions, mixup, standard_normal
 from lcer.buffers.strategy import StorageView
 from lcer.clustering import (
     ASSIGN_BACKENDS,
-    KMEANS_BACKENDS,
-    MINIBATCH_BACKENDS,
     cluster_sums,
     make_kmeans,
     make_minibatch_kmeans,
     merge_moments,
     nearest_center,
 )
+from lcer.options import KMEANS_BACKENDS, LABEL_MODES, MINIBATCH_BACKENDS
 from lcer.termination import TerminationFn
 
 VARIANTS = ("rm", "cc")
-LABEL_MODES = ("stored", "predict")
 # the default full k-means backend, chosen by benchmarks/clustering_backends.py
 DEFAULT_KMEANS_BACKEND = "lloyd"
 _PARTNER_RETRIES = 8
