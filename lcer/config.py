@@ -132,10 +132,10 @@ class RunConfig:
         "default) or 'sklearn' (MiniBatchKMeans.partial_fit, the thesis' code)",
     )
     label_mode: str = _own(
-        "stored",  # what every run written before this field had
-        "LCER-CC's cluster of a sampled transition: 'stored' (the label it entered the "
-        "cluster statistics with; the default) or 'predict' (asked of the k-means for each "
-        "sample, as the thesis' code)",
+        "stored",  # what every run written before this field had; a new LCER-CC run: "predict"
+        "LCER-CC's cluster of a sampled transition: 'predict' (asked of the k-means for each "
+        "sample, as Algorithm 4.1 and the thesis' code; the default of the LCER-CC agents) "
+        "or 'stored' (the label it entered the cluster statistics with)",
     )
     insert: str = _own(
         "step",  # what a run written before this field had
@@ -275,6 +275,8 @@ def resolve_config(
                 "per_refresh 'call': SB3's PER writes priorities back after every gradient "
                 "step; 'call' is SBX's (--framework sbx)"
             )
+    if spec.method.name == "lcer-cc":  # Algorithm 4.1, line 19: the label asked per sample
+        values.setdefault("label_mode", "predict")
     values.setdefault("termination", env)
     if values.get("checkpoint_every") is None:
         values["checkpoint_every"] = values["eval_every"]
@@ -503,7 +505,7 @@ def _check_clustering(config: RunConfig) -> None:
         value = getattr(config, name)
         if value not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-        if value != FIELDS[name].default and config.agent_spec.method.name != method:
+        if config.agent_spec.method.name != method and value != FIELDS[name].default:
             raise ValueError(
                 f"{name} {value!r} applies to the {method} agents ({method}, her-{method}), "
                 f"not {config.agent!r}"

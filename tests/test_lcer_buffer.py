@@ -104,20 +104,34 @@ def test_rm_singleton_cluster_returns_its_transition_unchanged():
     np.testing.assert_allclose(act[far], 0.5)
 
 
-def test_cc_samples_lie_between_sample_and_cluster_mean_without_noise():
-    buf = make(LCERReplayBuffer, variant="cc", n_clusters=5, alpha=0.0, buffer_size=300)
+@pytest.mark.parametrize("label_mode", ["predict", "stored"])
+def test_cc_samples_lie_between_sample_and_cluster_mean_without_noise(label_mode):
+    buf = make(
+        LCERReplayBuffer,
+        variant="cc",
+        n_clusters=5,
+        alpha=0.0,
+        buffer_size=300,
+        label_mode=label_mode,
+    )
     fill(buf, 100, episode_len=100)  # one update: stats over everything stored
     feats = stored_features(buf, np.arange(buf.n_stored))
-    labels = buf.labels[: buf.n_stored]
+    labels = buf.labels[: buf.n_stored]  # the labels the statistics were gathered with
     means = {c: feats[labels == c].mean(axis=0) for c in np.unique(labels)}
     np.testing.assert_allclose(
         np.stack([means[c] for c in sorted(means)]), buf.model.mean[sorted(means)], rtol=1e-9
     )
+    # the cluster a sample is moved towards: its stored label, or the k-means' answer now
+    # (the update moved the centers after labelling its batch, so some answers differ)
+    partner = labels
+    if label_mode == "predict":
+        partner = buf.model.kmeans.predict(buf.view.z(np.arange(buf.n_stored)))
+        assert (partner != labels).any()
     x = sample_features(buf.sample(500))
     for row in x:
         resid = []
         for c, mu in means.items():
-            members = feats[labels == c]
+            members = feats[partner == c]
             lam, r = on_segment(row[None], members, mu[None])
             ok = (lam >= -1e-6) & (lam <= 1 + 1e-6)
             resid.append(r[ok].min() if ok.any() else np.inf)
@@ -374,4 +388,4 @@ def test_the_options_hold_what_was_given_and_the_defaults():
     assert rm.model.kmeans.max_iter == 3 and rm.model.max_fit_samples == 100_000
     cc = make(LCERReplayBuffer, variant="cc", alpha=0.2)
     assert cc.options == CCOptions(alpha=0.2) and cc.alpha == 0.2
-    assert cc.model.alpha == 0.2 and cc.model.label_mode == "stored"
+    assert cc.model.alpha == 0.2 and cc.model.label_mode == "predict"

@@ -297,6 +297,13 @@ def test_a_per_config_written_before_per_refresh_reads_as_what_it_trained(
     assert RunConfig.from_json_file(path).per_refresh == refresh
 
 
+def test_lcer_cc_asks_for_each_samples_label_as_algorithm_4_1():
+    for env, agent in (("Hopper-v5", "lcer-cc"), ("FetchReach-v4", "her-lcer-cc")):
+        assert resolve_config(env, agent, {}).label_mode == "predict"
+        assert resolve_config(env, agent, {"label_mode": "stored"}).label_mode == "stored"
+    assert resolve_config("Hopper-v5", "lcer-rm", {}).label_mode == "stored"  # not read
+
+
 def test_a_config_written_before_the_clustering_settings_reads_as_what_it_trained(tmp_path):
     # every LCER run before these fields clustered with the engineered defaults
     for agent in ("lcer-rm", "lcer-cc"):

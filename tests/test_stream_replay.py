@@ -95,8 +95,12 @@ def replay_digest(kind: str, data: dict) -> str:
     if kind == "nmer":
         buf = NMERReplayBuffer(STEPS, obs_space, act_space, "cpu", **common)
     else:
+        # LCER-CC's digests were recorded with the labels its transitions entered the
+        # statistics with (its default until 23 December 2026), and they pin that path; the
+        # label asked per sample (the default now) is pinned by test_lcer_buffer's segment test
+        own = {"label_mode": "stored"} if kind == "lcer-cc" else {}
         buf = LCERReplayBuffer(
-            STEPS, obs_space, act_space, "cpu", variant=kind[-2:], n_clusters=100, **common
+            STEPS, obs_space, act_space, "cpu", variant=kind[-2:], n_clusters=100, **common, **own
         )
     digest = hashlib.sha256()
     dones = data["dones"].copy()

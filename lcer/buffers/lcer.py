@@ -178,8 +178,10 @@ class ClusterCenterStats:
 
     Each update feeds the new transitions to the mini-batch k-means (all stored ones at the
     first update) and merges their per-cluster mean and variance (Eq. 4.1) with Chan's
-    update. A transition keeps the label it entered the statistics with (``label_mode=
-    "stored"``); ``"predict"`` asks the k-means at sampling time, as the thesis' code does.
+    update. A sampled transition's cluster is asked of the k-means at sampling time
+    (``label_mode="predict"``, Algorithm 4.1's line 19 and the thesis' code); ``"stored"``
+    keeps the label it entered the statistics with, lcer's default until 23 December 2026,
+    which learns the ShadowHand tasks more slowly (docs/measured-figures.md).
     """
 
     def __init__(
@@ -300,7 +302,7 @@ class CCOptions:
 
     alpha: float = 0.01
     minibatch_backend: str = "sculley"
-    label_mode: str = "stored"
+    label_mode: str = "predict"
 
     def __post_init__(self) -> None:
         a = self.alpha
@@ -355,7 +357,8 @@ class LCERReplayBuffer(MixupReplayBuffer):
         they explain the least error to poorly covered data (D^2 sampling), so that the
         clusters follow the policy's drifting state distribution; 0 disables it.
     :param minibatch_backend: LCER-CC's online k-means, ``"sculley"`` (default) or ``"sklearn"``.
-    :param label_mode: LCER-CC: ``"stored"`` label per transition, or ``"predict"`` per sample.
+    :param label_mode: LCER-CC: ``"predict"`` (default) the label per sample, or ``"stored"``
+        the label a transition entered the statistics with.
     :param assign_backend: nearest-center search: ``"auto"`` (numpy matmul for small batches,
         faiss above 16 384 rows), ``"faiss"`` or ``"numpy"``.
 
