@@ -490,7 +490,7 @@ _PARSERS = {
 _TYPES = {"int": int, "float": float, "str": str}
 
 
-# each clustering setting: its choices, its default, and the LCER variant that reads it
+# each clustering setting: its choices and the LCER variant that reads it
 _CLUSTERING = {
     "kmeans_backend": (KMEANS_BACKENDS, "lcer-rm"),
     "minibatch_backend": (MINIBATCH_BACKENDS, "lcer-cc"),
