@@ -665,8 +665,8 @@ class RunCallback(BaseCallback):
                 self.logger.record(f"eval/{key.removeprefix('eval_')}", value)
         self.logger.record("time/cluster_update_time_s", row["cluster_update_time_s"])
         for key in SPENT_KEYS:  # unknown (NaN) after a resume from an older lcer's checkpoint
-            if not math.isnan(self.spent[key]):
-                self.logger.record(f"time/{key}", round(self.spent[key], 3))
+            if not math.isnan(row[key]):
+                self.logger.record(f"time/{key}", row[key])
         self.logger.record("buffer/nonfinite_skipped", row["nonfinite_skipped"])
         self.logger.dump(step)
         if step % self.config.checkpoint_every == 0 or step == self.config.steps:
