@@ -282,16 +282,17 @@ def test_sample_cost_per_transition_does_not_grow_with_call_size(variant):
 
     buf = make(LCERReplayBuffer, variant=variant, n_clusters=50, buffer_size=20_000)
     fill(buf, 20_000, episode_len=500)
+    # The sizes alternate, so a busy neighbour slows both alike, and the minimum is kept:
+    # load only adds time. Unloaded the ratio is about 0.2 (rm) and 0.3 (cc).
+    times: dict[int, list[float]] = {256: [], 5120: []}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        per = {}
-        for size in (256, 5120):
-            times = []
-            for _ in range(7):
+        for _ in range(7):
+            for size in times:
                 start = time.perf_counter()
                 buf.sample(size)
-                times.append(time.perf_counter() - start)
-            per[size] = np.median(times) / size
+                times[size].append(time.perf_counter() - start)
+    per = {size: min(t) / size for size, t in times.items()}
     assert per[5120] <= per[256] * 1.2
 
 
