@@ -1,4 +1,4 @@
-"""Behaviour pinned bit for bit: 20k Hopper-v5 transitions replayed through LCER-RM, LCER-CC
+"""Behaviour pinned bit for bit: 20k Hopper-v5 transitions replayed through LCER-RM, LCER-CC (in both label modes)
 and NMER give exactly the samples recorded when this test was written, for the same seed.
 LCER updates at every episode end of the random policy's stream (about 800 updates), NMER
 every 1 000 transitions.
@@ -40,17 +40,25 @@ RM_XEON = "1fd13d655261654fe2489618ea9e876b3927b372f956d3cc7c8ba4ecc60f83f2"
 RM_HASWELL_KERNELS = "e72a932279fca64c14a83b1222e8529b16ae7dea5972a47090499fa583189924"
 CC_AVX512 = "9ddc0f9292d92f19acd974249ee01ae15623975725c33b1be0d3d1af2e3ca2d5"
 CC_AVX2 = "2d6e952c8d236ddb5c80d70a16d917909ab12bb00214dda54cf32d3435a1abeb"
+# label_mode "predict", recorded on 24 December 2026 on the AVX2 EPYC only (with and without
+# OPENBLAS_CORETYPE=Haswell, one thread or two); the other machines skip it until recorded
+CC_PREDICT_AVX2 = "ebc5720c158b06193acb38ed210482f734a7d6cf61b1567679f7abd147a1912f"
 DIGESTS = {
     # Intel Xeon (AVX-512), recorded at commit b666c8e, unchanged by the non-finite checks
     # (its OpenBLAS family was not written down then: SkylakeX is OpenBLAS' AVX-512 kernel)
     ("SkylakeX", "x86-64-v4"): {"lcer-rm": RM_XEON, "lcer-cc": CC_AVX512, "nmer": NMER},
     # AMD EPYC (AVX2, no AVX-512), recorded on 18 December 2026 at the same behaviour
-    ("Haswell", "x86-64-v3"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX2, "nmer": NMER},
+    ("Haswell", "x86-64-v3"): {
+        "lcer-rm": RM_HASWELL_KERNELS,
+        "lcer-cc": CC_AVX2,
+        "lcer-cc-predict": CC_PREDICT_AVX2,
+        "nmer": NMER,
+    },
     # AMD EPYC with AVX-512 and OPENBLAS_CORETYPE=Haswell, 20 December 2026, same behaviour
     # (without the variable its OpenBLAS picks SkylakeX and it gives the Xeon's digests)
     ("Haswell", "x86-64-v4"): {"lcer-rm": RM_HASWELL_KERNELS, "lcer-cc": CC_AVX512, "nmer": NMER},
 }
-KINDS = ("lcer-cc", "lcer-rm", "nmer")
+KINDS = ("lcer-cc", "lcer-cc-predict", "lcer-rm", "nmer")
 V4_FLAGS = {"avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl"}
 V3_FLAGS = {"avx2", "fma", "bmi2", "movbe"}
 
@@ -95,12 +103,13 @@ def replay_digest(kind: str, data: dict) -> str:
     if kind == "nmer":
         buf = NMERReplayBuffer(STEPS, obs_space, act_space, "cpu", **common)
     else:
-        # LCER-CC's digests were recorded with the labels its transitions entered the
-        # statistics with (its default until 23 December 2026), and they pin that path; the
-        # label asked per sample (the default now) is pinned by test_lcer_buffer's segment test
+        # "lcer-cc" pins the labels transitions entered the statistics with (the default
+        # until 23 December 2026, when its digests were recorded on three machines);
+        # "lcer-cc-predict" the label asked per sample, the default now
         own = {"label_mode": "stored"} if kind == "lcer-cc" else {}
+        variant = "cc" if kind.startswith("lcer-cc") else "rm"
         buf = LCERReplayBuffer(
-            STEPS, obs_space, act_space, "cpu", variant=kind[-2:], n_clusters=100, **common, **own
+            STEPS, obs_space, act_space, "cpu", variant=variant, n_clusters=100, **common, **own
         )
     digest = hashlib.sha256()
     dones = data["dones"].copy()
@@ -130,4 +139,6 @@ def test_a_stream_replay_gives_the_recorded_samples(stream, kind):
             "add replay_digest(kind, stream) of each kind under that key of DIGESTS, on a "
             "commit whose digests pass on a recorded machine"
         )
+    if kind not in DIGESTS[machine]:
+        pytest.skip(f"no {kind} digest recorded for {machine}: add replay_digest(kind, stream)")
     assert replay_digest(kind, stream) == DIGESTS[machine][kind]
