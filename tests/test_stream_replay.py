@@ -1,5 +1,6 @@
-"""Behaviour pinned bit for bit: 20k Hopper-v5 transitions replayed through LCER-RM, LCER-CC (in both label modes)
-and NMER give exactly the samples recorded when this test was written, for the same seed.
+"""Behaviour pinned bit for bit: 20k Hopper-v5 transitions replayed through LCER-RM, LCER-CC
+(in both label modes) and NMER give exactly the samples recorded when this test was written,
+for the same seed.
 LCER updates at every episode end of the random policy's stream (about 800 updates), NMER
 every 1 000 transitions.
 
