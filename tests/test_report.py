@@ -104,6 +104,15 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_cluster_update_seconds_keep_two_significant_digits_below_ten():
+    from lcer.reporting.report import seconds_text
+
+    cases = {0: "0", 15.4: "15", 1234.5: "1234", 9.96: "10.0", 4.97: "5.0", 0.6: "0.60"}
+    cases |= {0.443: "0.44", 0.00223: "0.0022"}  # a hand task's LCER-CC update: about 2 ms
+    assert {value: seconds_text(value) for value in cases} == cases
+    assert seconds_text(float("nan")) == "-"  # a run from an lcer that did not time it
+
+
 def test_a_report_written_again_from_the_same_runs_has_the_same_figures(tmp_path):
     """No date or random element ids in the figures: re-generating a committed report
     changes only what its runs changed."""

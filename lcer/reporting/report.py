@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 from lcer.experiments.suite import SUITE_FILE
@@ -169,6 +170,16 @@ def _report_text(
     return "\n".join(lines)
 
 
+def seconds_text(value: float) -> str:
+    """Whole seconds from 10 s up, two significant digits below: a goal task's LCER-CC update
+    costs about 2 ms, which a fixed number of decimals would print as 0."""
+    if value != value:
+        return "-"
+    if value >= 10 or value <= 0:
+        return f"{value:.0f}"
+    return f"{value:.{1 - math.floor(math.log10(value))}f}"
+
+
 def _run_times(records: list[RunRecord]) -> list[str]:
     """One row per run: how far it got, its wall time and the cluster update's share (with
     its cost per update, which shows a run slowed by a machine or a setting where the share
@@ -203,8 +214,8 @@ def _run_times(records: list[RunRecord]) -> list[str]:
             cell(wall, f"{wall / 3600:.2f}"),
             cell(wall, f"{wall / 60 / max(steps / 1000, 1e-9):.1f}"),
             cell(count, f"{count:.0f}"),
-            cell(update, f"{update:.0f}"),
-            cell(per_update, f"{per_update:.2f}"),
+            cell(update, seconds_text(update)),
+            cell(per_update, seconds_text(per_update)),
             cell(update / wall, f"{100 * update / wall:.1f}%"),
             *(
                 cell(spent / wall, f"{100 * spent / wall:.1f}%")
