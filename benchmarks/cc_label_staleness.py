@@ -39,8 +39,8 @@ def staleness(buffer, n_bins: int) -> dict:
     n = view.n_stored
     if n == 0 or strategy.kmeans.centers is None:
         raise ValueError("the buffer has no fitted clusters yet")
-    if buffer.full:  # the oldest slot is the one written next
-        slots = (np.arange(n) + buffer.pos) % n
+    if buffer.full:  # the oldest row is the one written next (one slot per env in a row)
+        slots = (np.arange(n) + buffer.pos * buffer.n_envs) % n
     else:
         slots = np.arange(n)
     stored = strategy.labels[slots].astype(np.int64)
