@@ -10,6 +10,7 @@ import argparse
 import dataclasses
 import json
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -241,6 +242,12 @@ def resolve_config(
                 f"{named_algo!r}, and algo={layered['algo']!r} was given too"
             )
         layered["algo"] = named_algo
+    unread = [name for name in layered if not agent_reads(agent, name)]
+    if unread:  # even at its default value: a flag that is given must do something
+        name = unread[0]
+        raise ValueError(
+            unread_setting_error(agent, name, layered[name]) + "; given, it would change nothing"
+        )
     own = learner(layered.get("algo", "sac"))
     unused = [name for name in own.unused if name in layered]
     if unused:
@@ -395,28 +402,14 @@ def validate(config: RunConfig) -> None:
             f"algo {config.algo!r} with agent {config.agent!r}: PER's importance-weighted "
             "critic loss is implemented for SAC only (--algo sac)"
         )
-    if config.goal_statistics not in GOAL_STATISTICS:
-        raise ValueError(
-            f"goal_statistics must be one of {GOAL_STATISTICS}, got {config.goal_statistics!r}"
-        )
-    if config.per_refresh not in PRIORITY_REFRESH:
-        raise ValueError(
-            f"per_refresh must be one of {PRIORITY_REFRESH}, got {config.per_refresh!r}"
-        )
-    if config.per_refresh == "step" and not config.agent_spec.method.agent_classes:
-        raise ValueError(f"per_refresh 'step' applies to the PER agents only, not {config.agent!r}")
-    if config.mixup_reward not in MIXUP_REWARDS:
-        raise ValueError(
-            f"mixup_reward must be one of {MIXUP_REWARDS}, got {config.mixup_reward!r}"
-        )
-    if config.mixup_reward != "faithful" and (not config.agent_spec.mixup or config.agent_spec.her):
-        raise ValueError(
-            f"mixup_reward {config.mixup_reward!r} applies to the mixup agents without HER "
-            f"(lcer-rm, lcer-cc, nmer), not {config.agent!r}"
-        )
-    _check_clustering(config)
-    if config.insert not in INSERT_MODES:
-        raise ValueError(f"insert must be one of {INSERT_MODES}, got {config.insert!r}")
+    for name, choices in _CHOICES.items():
+        if getattr(config, name) not in choices:
+            raise ValueError(f"{name} must be one of {choices}, got {getattr(config, name)!r}")
+    for name, (reads, _) in AGENT_SETTINGS.items():
+        # a config read back (config.json, RunConfig(...)) names no flags: its value tells
+        value = getattr(config, name)
+        if value != FIELDS[name].default and not reads(config.agent_spec):
+            raise ValueError(unread_setting_error(config.agent, name, value))
     if config.insert == "episode" and config.agent_spec.her:
         raise ValueError(
             f"insert 'episode' applies to agents without HER, not {config.agent!r}: a HER "
@@ -490,26 +483,54 @@ _PARSERS = {
 _TYPES = {"int": int, "float": float, "str": str}
 
 
-# each clustering setting: its choices and the LCER variant that reads it
-_CLUSTERING = {
-    "kmeans_backend": (KMEANS_BACKENDS, "lcer-rm"),
-    "minibatch_backend": (MINIBATCH_BACKENDS, "lcer-cc"),
-    "label_mode": (LABEL_MODES, "lcer-cc"),
+def _reads_per_refresh(spec: AgentSpec) -> bool:
+    return bool(spec.method.agent_classes)
+
+
+def _reads_mixup_reward(spec: AgentSpec) -> bool:
+    return spec.mixup and not spec.her
+
+
+def _reads_rm(spec: AgentSpec) -> bool:
+    return spec.method.name == "lcer-rm"
+
+
+def _reads_cc(spec: AgentSpec) -> bool:
+    return spec.method.name == "lcer-cc"
+
+
+# the settings only some agents read: which agents, and how an error names them
+AGENT_SETTINGS: dict[str, tuple[Callable[[AgentSpec], bool], str]] = {
+    "per_refresh": (_reads_per_refresh, "the PER agents (per, per-utd<N>)"),
+    "mixup_reward": (_reads_mixup_reward, "the mixup agents without HER (lcer-rm, lcer-cc, nmer)"),
+    "kmeans_backend": (_reads_rm, "the lcer-rm agents (lcer-rm, her-lcer-rm)"),
+    "minibatch_backend": (_reads_cc, "the lcer-cc agents (lcer-cc, her-lcer-cc)"),
+    "label_mode": (_reads_cc, "the lcer-cc agents (lcer-cc, her-lcer-cc)"),
 }
 
 
-def _check_clustering(config: RunConfig) -> None:
-    """A clustering setting must be one of its choices, and only the variant that reads it
-    may leave its default: anywhere else it would change nothing, silently."""
-    for name, (choices, method) in _CLUSTERING.items():
-        value = getattr(config, name)
-        if value not in choices:
-            raise ValueError(f"{name} must be one of {choices}, got {value!r}")
-        if config.agent_spec.method.name != method and value != FIELDS[name].default:
-            raise ValueError(
-                f"{name} {value!r} applies to the {method} agents ({method}, her-{method}), "
-                f"not {config.agent!r}"
-            )
+def agent_reads(agent: str, name: str) -> bool:
+    """Whether run label ``agent`` (``lcer-cc``, ``crossq/lcer-rm``) reads setting ``name``:
+    every agent reads every setting but those of ``AGENT_SETTINGS``."""
+    if name not in AGENT_SETTINGS:
+        return True
+    return AGENT_SETTINGS[name][0](parse_agent(split_run_label(agent)[1]))
+
+
+def unread_setting_error(agent: str, name: str, value: Any) -> str:
+    return f"{name} {value!r} applies to {AGENT_SETTINGS[name][1]}, not {agent!r}"
+
+
+# the settings whose value is one of a few names (validate checks, the flags offer them)
+_CHOICES = {
+    "goal_statistics": GOAL_STATISTICS,
+    "per_refresh": PRIORITY_REFRESH,
+    "mixup_reward": MIXUP_REWARDS,
+    "insert": INSERT_MODES,
+    "kmeans_backend": KMEANS_BACKENDS,
+    "minibatch_backend": MINIBATCH_BACKENDS,
+    "label_mode": LABEL_MODES,
+}
 
 
 def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
@@ -524,11 +545,7 @@ def add_config_arguments(parser: argparse.ArgumentParser, skip: tuple[str, ...] 
             "algo": ALGOS,
             "train_every": ("step", "episode"),
             "nonfinite": NONFINITE_POLICIES,
-            "goal_statistics": GOAL_STATISTICS,
-            "per_refresh": PRIORITY_REFRESH,
-            "mixup_reward": MIXUP_REWARDS,
-            "insert": INSERT_MODES,
-            **{name: choices for name, (choices, _) in _CLUSTERING.items()},
+            **_CHOICES,
         }.get(f.name)
         parser.add_argument(flag, type=kind, default=None, choices=choices, help=f.metadata["help"])
 

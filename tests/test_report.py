@@ -265,6 +265,23 @@ def test_a_seed_that_has_just_begun_leaves_the_others_curve_whole(tmp_path, monk
     assert drawn["sac-utd20 (2 of 3 seeds)"] == 30  # the mean line over 30 evaluations
 
 
+def test_the_legend_sits_on_the_first_panel_with_curves(tmp_path, monkeypatch, recwarn):
+    rows = [{"timesteps": s, "eval_mean": 1.0} for s in (1000, 2000)]
+    runs = [RunRecord("ShadowHandReachHard-v1", "her-lcer-cc", 0, "training", rows, tmp_path)]
+    legends = []
+
+    def keep_legends(fig, out, stem):
+        legends.extend(ax.get_legend() is not None for ax in fig.axes)
+        return [out / f"{stem}.png"]
+
+    monkeypatch.setattr(figures, "_save", keep_legends)
+    # the sac row of a one-agent folder: its panel (first) has no runs
+    envs = ["ShadowHandReach-v1", "ShadowHandReachHard-v1"]
+    figures.learning_curves(runs, envs, ["her-lcer-cc"], tmp_path, "curves")
+    assert legends == [False, True]
+    assert not [w for w in recwarn if "No artists with labels" in str(w.message)]
+
+
 def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     # (agent label, algo, agent, seed): eval means at 1k and 2k, wall time at 2k, UTD
     runs = [

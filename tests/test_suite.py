@@ -12,18 +12,21 @@ import socket
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
 from conftest import default_sigint
 
 from lcer.cli import main as cli_main
+from lcer.config import FIELDS
 from lcer.experiments.jobs import ComputeTimeJob
 from lcer.experiments.status import median_rate
 from lcer.experiments.suite import (
     builtin_suites,
     check_same_suite,
     load_suite,
+    parse_suite,
     recorded_suite,
     run_suite,
     suite_status,
@@ -415,6 +418,43 @@ def test_agent_settings_apply_to_that_agents_runs_only(tmp_path):
     path.write_text(text.replace("gradient_steps = 2", "gradient_steps = 2\nsteps = 50"))
     with pytest.raises(ValueError, match=r"agent_settings\.lcer-rm sets steps, which the whole"):
         load_suite(path)
+
+
+def test_a_setting_some_agents_read_reaches_those_and_must_reach_one(tmp_path):
+    head = "name = 'x'\nenvs = ['Hopper-v5']\nseeds = [0]\n"
+    scale = "[scale.quick]\nsteps = 2000\ncheckpoints = [1000]\n"
+    mixed = parse_suite(
+        tomllib.loads(
+            head + "agents = ['sac', 'lcer-cc', 'crossq/lcer-cc']\n"
+            "settings = { label_mode = 'stored', batch_size = 64 }\n" + scale
+        ),
+        "mixed",
+    )
+    by_agent = {job.agent: job for job in mixed.jobs("quick")}
+    assert "label_mode" not in by_agent["sac"].overrides  # it reads none: it gets none
+    assert by_agent["sac"].overrides["batch_size"] == 64
+    assert by_agent["lcer-cc"].config().label_mode == "stored"  # not the agent's default
+    assert by_agent["crossq/lcer-cc"].config().label_mode == "stored"
+    assert by_agent["sac"].config().label_mode == FIELDS["label_mode"].default
+    for text, message in [
+        (
+            "agents = ['sac', 'lcer-rm']\nsettings = { label_mode = 'stored' }\n" + scale,
+            r"settings\.label_mode applies to the lcer-cc agents .*none of the agents it "
+            r"reaches \(sac, lcer-rm\) reads it",
+        ),
+        (
+            "agents = ['sac', 'per']\n" + scale + "agents = ['sac']\n"
+            "settings = { per_refresh = 'call' }\n",
+            r"scale\.quick\.settings\.per_refresh applies to the PER agents",
+        ),
+        (
+            "agents = ['sac', 'lcer-cc']\n[agent_settings.sac]\nminibatch_backend = 'sklearn'\n"
+            + scale,
+            r"agent_settings\.sac: minibatch_backend 'sklearn' applies to the lcer-cc agents",
+        ),
+    ]:
+        with pytest.raises(ValueError, match=message):
+            parse_suite(tomllib.loads(head + text), "bad")
 
 
 def test_bad_suite_settings_fail_before_any_run_with_one_line(tmp_path):

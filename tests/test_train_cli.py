@@ -271,7 +271,19 @@ def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
         (["--env", "Hopper-v5", "--agent", "sac", "--count-warmup", "x"], "--count-warmup"),
         (
             ["--env", "Hopper-v5", "--agent", "sac", "--per-refresh", "step"],
-            "per_refresh 'step' applies to the PER agents only, not 'sac'",
+            "per_refresh 'step' applies to the PER agents (per, per-utd<N>), not 'sac'",
+        ),
+        (  # a flag at the value the agent has anyway still changes nothing: refused too
+            ["--env", "Hopper-v5", "--agent", "sac", "--per-refresh", "call"],
+            "per_refresh 'call' applies to the PER agents (per, per-utd<N>), not 'sac'; given,",
+        ),
+        (
+            ["--env", "Hopper-v5", "--agent", "crossq/lcer-rm", "--label-mode", "stored"],
+            "label_mode 'stored' applies to the lcer-cc agents (lcer-cc, her-lcer-cc), not",
+        ),
+        (
+            ["--env", "FetchReach-v4", "--agent", "her-lcer-cc", "--mixup-reward", "faithful"],
+            "mixup_reward 'faithful' applies to the mixup agents without HER",
         ),
         (
             ["--env", "Hopper-v5", "--agent", "per", "--framework", "sb3", "--per-refresh", "call"],

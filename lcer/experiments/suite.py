@@ -76,6 +76,13 @@ class Suite:
             )
         return self.scales[scale]
 
+    def _reads(self, agent: str, name: str) -> bool:
+        if self.kind != "training":
+            return True
+        from lcer.config import agent_reads
+
+        return agent_reads(agent, name)
+
     def jobs(self, scale: str) -> list[Job]:
         """One job per (env, agent, seed): seed by seed, slowest agents first in each."""
         chosen = self.scale(scale)
@@ -85,7 +92,10 @@ class Suite:
         jobs: list[Job] = []
         for env in self.envs:
             for agent in agents:
-                own = {**settings, **self.agent_settings.get(agent, {})}
+                # the suite's settings reach the agents that read them (parse_suite checks
+                # that one does); an agent's own settings, whole
+                shared = {k: v for k, v in settings.items() if self._reads(agent, k)}
+                own = {**shared, **self.agent_settings.get(agent, {})}
                 for seed in self.seeds:
                     if self.kind == "compute-time":
                         jobs.append(
@@ -266,6 +276,8 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
                 f"{where}: agent_settings.{agent} sets {', '.join(whole)}, which the whole "
                 "suite shares (the scale's steps, the seeds, the folder's protocol)"
             )
+    if kind == "training":
+        _check_settings_are_read(where, agents, settings, parsed, agent_settings)
     return Suite(
         name=name,
         envs=envs,
@@ -278,6 +290,43 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
         agent_settings=agent_settings,
         source=source,
     )
+
+
+def _check_settings_are_read(
+    where: str,
+    agents: list[str],
+    settings: dict[str, Any],
+    scales: dict[str, dict[str, Any]],
+    agent_settings: dict[str, dict[str, Any]],
+) -> None:
+    """A setting only some agents read (``lcer.config.AGENT_SETTINGS``) must reach one: the
+    suite's (or a scale's) settings go to the agents that read them, an agent's own to it."""
+    from lcer.config import AGENT_SETTINGS, agent_reads, unread_setting_error
+
+    def reads(agent: str, name: str) -> bool:
+        try:
+            return agent_reads(agent, name)
+        except ValueError:  # an unknown agent: the run's own check names it
+            return True
+
+    places = [("settings", settings, agents)] + [
+        (f"scale.{scale}.settings", body.get("settings", {}), body.get("agents", agents))
+        for scale, body in scales.items()
+    ]
+    for place, values, readers in places:
+        for name in sorted(set(values) & set(AGENT_SETTINGS)):
+            if not any(reads(agent, name) for agent in readers):
+                raise ValueError(
+                    f"{where}: {place}.{name} applies to {AGENT_SETTINGS[name][1]}, and none "
+                    f"of the agents it reaches ({', '.join(readers)}) reads it"
+                )
+    for agent, own in agent_settings.items():
+        for name in sorted(own):
+            if not reads(agent, name):
+                raise ValueError(
+                    f"{where}: agent_settings.{agent}: "
+                    + unread_setting_error(agent, name, own[name])
+                )
 
 
 def _parse_scale(body: Any, where: str) -> dict[str, Any]:

@@ -36,6 +36,15 @@ def curve_label(agent: str, drawn: int, runs: int) -> str:
     return agent if drawn == runs else f"{agent} ({drawn} of {runs} seeds)"
 
 
+def legend_on_first_drawn(panels) -> None:
+    """The legend on the first panel that has curves: a panel with no runs (an env an agent
+    subset never ran) has nothing to list, and the other panels share its colours."""
+    for ax in panels:
+        if ax.get_legend_handles_labels()[1]:
+            ax.legend(fontsize=8)
+            return
+
+
 def learning_curves(
     records: list[RunRecord], envs: list[str], agents: list[str], out: Path, stem: str
 ) -> list[Path]:
@@ -66,7 +75,7 @@ def learning_curves(
         ax.set_xlabel("timesteps")
         ax.set_ylabel("success rate %" if metric == "success" else "evaluation return")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    legend_on_first_drawn(axes[0])
     fig.tight_layout()
     return _save(fig, out, stem)
 
@@ -93,7 +102,7 @@ def compute_time_figure(
         ax.set_ylabel("cumulative update time [s]")
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
+    legend_on_first_drawn(axes[0])
     fig.tight_layout()
     return _save(fig, out, stem)
 
