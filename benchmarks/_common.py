@@ -99,3 +99,12 @@ def feed(buf, data: dict, steps: int, with_dones: bool = True):
             info,
         )
         yield t + 1
+
+
+def oldest_first_slots(buffer) -> np.ndarray:
+    """A replay buffer's stored slots, oldest first: once it has wrapped, the oldest row is
+    the one written next (one slot per env in a row)."""
+    n = buffer.view.n_stored
+    if buffer.full:
+        return (np.arange(n) + buffer.pos * buffer.n_envs) % n
+    return np.arange(n)

@@ -28,7 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine_line
+from _common import RESULTS, machine_line, oldest_first_slots
 
 from lcer.clustering import nearest_center
 
@@ -39,10 +39,7 @@ def staleness(buffer, n_bins: int) -> dict:
     n = view.n_stored
     if n == 0 or strategy.kmeans.centers is None:
         raise ValueError("the buffer has no fitted clusters yet")
-    if buffer.full:  # the oldest row is the one written next (one slot per env in a row)
-        slots = (np.arange(n) + buffer.pos * buffer.n_envs) % n
-    else:
-        slots = np.arange(n)
+    slots = oldest_first_slots(buffer)
     stored = strategy.labels[slots].astype(np.int64)
     if (stored < 0).any():
         raise ValueError(f"{int((stored < 0).sum())} stored transitions have no label")

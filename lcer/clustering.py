@@ -8,6 +8,7 @@ used by LCER-CC, and :func:`knn_indices` the neighbourhoods of NMER. Arrays are 
 
 from __future__ import annotations
 
+import contextlib
 from typing import Protocol
 
 import faiss
@@ -15,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from sklearn.cluster import KMeans, MiniBatchKMeans, kmeans_plusplus
 from sklearn.neighbors import NearestNeighbors
+from threadpoolctl import ThreadpoolController
 
 from lcer.options import KMEANS_BACKENDS, MINIBATCH_BACKENDS
 from lcer.seeding import child_seed
@@ -418,7 +420,17 @@ class SculleyMiniBatchKMeans(_OnlineKMeans):
 
 
 class SklearnMiniBatchKMeans(_OnlineKMeans):
-    """scikit-learn's ``MiniBatchKMeans.partial_fit`` (the thesis' LCER-CC implementation)."""
+    """scikit-learn's ``MiniBatchKMeans.partial_fit`` (the thesis' LCER-CC implementation),
+    at one OpenMP thread.
+
+    The model takes its thread count at its first ``partial_fit`` and keeps it. At two
+    threads, a ShadowHand-sized update (250 rows, 50 clusters) followed by numpy's
+    two-thread OpenBLAS cost 10 ms instead of 2 ms on a 2-core machine, the threads of
+    either library waiting on the other's (``benchmarks/sklearn_blas_threads.py``), and
+    HER+LCER-CC's update on FetchReach beside three other runs 34.5 ms instead of 6.2 ms
+    (alone, 5.6 and 6.0 ms). The same centers come out at one thread: the runs' evaluations
+    were equal to the digit.
+    """
 
     def __init__(self, n_clusters: int, assign_backend: str = "auto") -> None:
         self.n_clusters = n_clusters
@@ -434,8 +446,19 @@ class SklearnMiniBatchKMeans(_OnlineKMeans):
         if self.model is None:
             self._check_first_batch(x)
             self.model = MiniBatchKMeans(self.n_clusters, n_init=1, random_state=child_seed(rng))
-        self.model.partial_fit(x)
+        with _one_openmp_thread():  # see the class docstring
+            self.model.partial_fit(x)
         return self.predict(x)
+
+
+_CONTROLLER: list[ThreadpoolController] = []
+
+
+def _one_openmp_thread() -> contextlib.AbstractContextManager:
+    """OpenMP at one thread for a fit of a few hundred rows (see SklearnMiniBatchKMeans)."""
+    if not _CONTROLLER:  # found once: it lists the libraries loaded by then
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1, user_api="openmp")
 
 
 def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "auto"):

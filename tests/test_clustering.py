@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from sklearn.cluster import KMeans
+from sklearn.cluster import KMeans, MiniBatchKMeans
 
 from lcer.clustering import (
     KMEANS_BACKENDS,
@@ -11,6 +11,7 @@ from lcer.clustering import (
     inertia,
     knn_indices,
     make_kmeans,
+    make_minibatch_kmeans,
     nearest_center,
 )
 
@@ -135,3 +136,27 @@ def test_warm_lloyd_with_relocation_follows_drifting_data(rng):
         x, init, np.random.default_rng(0)
     )
     assert inertia(x, moved) < 0.5 * inertia(x, plain)
+
+
+def test_sklearns_minibatch_kmeans_fits_at_one_openmp_thread_to_the_same_centers():
+    from sklearn.utils._openmp_helpers import _openmp_effective_n_threads
+
+    rng = np.random.default_rng(0)
+    batches = [rng.normal(size=(n, 6)).astype(np.float32) for n in (200, 50, 50, 50)]
+    ours = make_minibatch_kmeans("sklearn", 8)
+    threads = []
+    for batch in batches:
+        ours.partial_fit(batch, np.random.default_rng(1))
+        if not threads:  # the model exists after the first batch: watch its later fits
+            fit = ours.model.partial_fit
+
+            def watched(x, fit=fit):
+                threads.append(_openmp_effective_n_threads())
+                return fit(x)
+
+            ours.model.partial_fit = watched
+    assert threads == [1, 1, 1]
+    plain = MiniBatchKMeans(8, n_init=1, random_state=ours.model.random_state)
+    for batch in batches:  # at the machine's own thread count
+        plain.partial_fit(batch)
+    np.testing.assert_array_equal(ours.centers, plain.cluster_centers_)
