@@ -108,3 +108,19 @@ def oldest_first_slots(buffer) -> np.ndarray:
     if buffer.full:
         return (np.arange(n) + buffer.pos * buffer.n_envs) % n
     return np.arange(n)
+
+
+def load_cc_checkpoint(checkpoint: Path):
+    """An LCER-CC checkpoint's replay buffer and its run's config, or exit naming the file."""
+    import json
+    import pickle
+    import sys
+
+    path = checkpoint / "replay_buffer.pkl"
+    if not path.is_file():
+        sys.exit(f"{path}: no replay buffer in this checkpoint")
+    with path.open("rb") as f:
+        buffer = pickle.load(f)
+    if getattr(buffer, "variant", None) != "cc":
+        sys.exit(f"{path}: not an LCER-CC buffer")
+    return buffer, json.loads((checkpoint.parent.parent / "config.json").read_text())

@@ -25,8 +25,6 @@ its 4 relabelled copies.
 from __future__ import annotations
 
 import argparse
-import json
-import pickle
 import sys
 from pathlib import Path
 
@@ -34,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine_line, oldest_first_slots
+from _common import RESULTS, load_cc_checkpoint, machine_line, oldest_first_slots
 from sklearn.cluster import KMeans
 
 from lcer.clustering import MINIBATCH_BACKENDS, inertia, make_minibatch_kmeans, nearest_center
@@ -99,18 +97,11 @@ def main() -> None:
         parser.error(f"--out takes a name, not a path: {args.out!r}")
     lines = [f"# LCER-CC cluster coverage\n\n{machine_line()}\n"]
     for checkpoint in args.checkpoints:
-        path = checkpoint / "replay_buffer.pkl"
-        if not path.is_file():
-            sys.exit(f"{path}: no replay buffer in this checkpoint")
-        with path.open("rb") as f:
-            buffer = pickle.load(f)
-        if getattr(buffer, "variant", None) != "cc":
-            sys.exit(f"{path}: not an LCER-CC buffer")
+        buffer, config = load_cc_checkpoint(checkpoint)
         try:
             result = measure(buffer, args.batch, args.replays)
         except ValueError as exc:
-            sys.exit(f"{path}: {exc}")
-        config = json.loads((checkpoint.parent.parent / "config.json").read_text())
+            sys.exit(f"{checkpoint}: {exc}")
         lines += [
             f"## {checkpoint}\n",
             f"{config['env']} {config['agent']} seed {config['seed']}; the run's "

@@ -19,8 +19,6 @@ every update stores the labels its mini-batch got.
 from __future__ import annotations
 
 import argparse
-import json
-import pickle
 import sys
 from pathlib import Path
 
@@ -28,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine_line, oldest_first_slots
+from _common import RESULTS, load_cc_checkpoint, machine_line, oldest_first_slots
 
 from lcer.clustering import nearest_center
 
@@ -98,15 +96,8 @@ def main() -> None:
     args = parser.parse_args()
     lines = [f"# LCER-CC label staleness\n\n{machine_line()}\n"]
     for checkpoint in args.checkpoints:
-        path = checkpoint / "replay_buffer.pkl"
-        if not path.is_file():
-            sys.exit(f"{path}: no replay buffer in this checkpoint")
-        with path.open("rb") as f:
-            buffer = pickle.load(f)
-        if getattr(buffer, "variant", None) != "cc":
-            sys.exit(f"{path}: not an LCER-CC buffer")
+        buffer, config = load_cc_checkpoint(checkpoint)
         result = staleness(buffer, args.bins)
-        config = json.loads((checkpoint.parent.parent / "config.json").read_text())
         small, median, large = result["cluster_sizes"]
         lines += [
             f"## {checkpoint}\n",

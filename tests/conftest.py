@@ -4,10 +4,13 @@ signal set-up of the interrupt tests' child processes."""
 from __future__ import annotations
 
 import atexit
+import importlib.util
 import os
 import shutil
 import signal
+import sys
 import tempfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,3 +164,18 @@ def default_sigint() -> None:
 @pytest.fixture
 def rng():
     return np.random.default_rng(123)
+
+
+BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
+
+
+def load_benchmark(name: str):
+    """A benchmark script as a module (the scripts are no package; their ``_common`` import
+    needs benchmarks/ on the path)."""
+    if str(BENCHMARKS) not in sys.path:
+        sys.path.insert(0, str(BENCHMARKS))
+    spec = importlib.util.spec_from_file_location(name, BENCHMARKS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules.setdefault(name, module)
+    spec.loader.exec_module(module)
+    return module

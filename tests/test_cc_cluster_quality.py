@@ -8,29 +8,13 @@ would compare something else.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-from conftest import fill, make
+from conftest import fill, load_benchmark, make
 
 from lcer import LCERReplayBuffer
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
-
-
-def _load():
-    sys.path.insert(0, str(BENCHMARKS))
-    path = BENCHMARKS / "cc_cluster_quality.py"
-    spec = importlib.util.spec_from_file_location("cc_cluster_quality", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-quality = _load()
+quality = load_benchmark("cc_cluster_quality")
 
 
 def test_coverage_counts_dead_centres_and_the_largest_cluster_by_hand():

@@ -7,30 +7,14 @@ tenth or hide them.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-from conftest import fill, make
+from conftest import fill, load_benchmark, make
 
 from lcer import LCERReplayBuffer
 from lcer.clustering import nearest_center
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
-
-
-def _load():
-    sys.path.insert(0, str(BENCHMARKS))
-    path = BENCHMARKS / "cc_label_staleness.py"
-    spec = importlib.util.spec_from_file_location("cc_label_staleness", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-staleness = _load().staleness
+staleness = load_benchmark("cc_label_staleness").staleness
 
 
 def test_the_oldest_tenth_of_a_wrapped_buffer_holds_the_labels_made_stale():

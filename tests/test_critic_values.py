@@ -9,9 +9,6 @@ same batch with the same key.
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
 from types import SimpleNamespace
 
 import gymnasium as gym
@@ -19,17 +16,13 @@ import jax
 import numpy as np
 import pytest
 import sbx
+from conftest import load_benchmark
 
-BENCHMARKS = Path(__file__).resolve().parent.parent / "benchmarks"
 GAMMA, SEED, BATCH = 0.99, 3, 64
 
 
 def _critic_values():
-    spec = importlib.util.spec_from_file_location("critic_values", BENCHMARKS / "critic_values.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules.setdefault("critic_values", module)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("critic_values")
 
 
 critic_values = _critic_values()
