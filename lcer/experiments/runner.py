@@ -2,8 +2,9 @@
 
 Two-thread PyTorch or JAX slows several-fold next to another busy process on a small machine,
 so every worker owns its share of the cores (``os.sched_setaffinity``, the only limit JAX
-obeys) and OpenMP / torch use that many threads (numpy's OpenBLAS: see ``_pin``). A job whose run directory exists is
-resumed (or reused when finished), so an interrupted batch picks up where it stopped.
+obeys) and OpenMP / torch use that many threads (numpy's OpenBLAS: see ``_pin``). A job
+whose run directory exists is resumed (or reused when finished), so an interrupted batch
+picks up where it stopped.
 """
 
 from __future__ import annotations
