@@ -60,11 +60,21 @@ def stream_for(key: str, steps: int) -> dict:
     return record_stream(ENVS[key], max(steps, 50_000))
 
 
-def replay(cls, kwargs, data, steps, checkpoints, budget) -> list[float | None]:
+def replay(
+    cls, kwargs, data, steps, checkpoints, budget, n_clusters: int = 1000
+) -> list[float | None]:
     obs_space, act_space = spaces_for(data)
-    extra = {"n_clusters": 1000} if cls is LCERReplayBuffer else {}
+    extra = {"n_clusters": n_clusters} if cls is LCERReplayBuffer else {}
     buf = cls(
-        steps, obs_space, act_space, device="cpu", termination_fn=_never, seed=0, **extra, **kwargs
+        steps,
+        obs_space,
+        act_space,
+        device="cpu",
+        termination_fn=_never,
+        seed=0,
+        defer_first_fit=False,  # never sampled: fit from the first episode end on
+        **extra,
+        **kwargs,
     )
     out: list[float | None] = []
     for added in feed(buf, data, steps):

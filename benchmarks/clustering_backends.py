@@ -47,6 +47,7 @@ def stream_protocol(data: dict, k: int, checkpoints: list[int]) -> list[tuple]:
             relocate_fraction=relocate,
             termination_fn="Hopper-v5",
             seed=0,
+            defer_first_fit=False,  # never sampled: refit at every episode end from the first
         )
         for added in feed(buf, data, checkpoints[-1]):
             if added in checkpoints:
