@@ -431,6 +431,9 @@ def test_a_setting_some_agents_read_reaches_those_and_must_reach_one(tmp_path):
         "mixed",
     )
     by_agent = {job.agent: job for job in mixed.jobs("quick")}
+    # a setting that only a scale's own agent reads is allowed in the suite's settings
+    scaled = "agents = ['sac']\nsettings = { label_mode = 'stored' }\n" + scale
+    parse_suite(tomllib.loads(head + scaled + "agents = ['lcer-cc']\n"), "scaled")
     assert "label_mode" not in by_agent["sac"].overrides  # it reads none: it gets none
     assert by_agent["sac"].overrides["batch_size"] == 64
     assert by_agent["lcer-cc"].config().label_mode == "stored"  # not the agent's default
@@ -446,6 +449,12 @@ def test_a_setting_some_agents_read_reaches_those_and_must_reach_one(tmp_path):
             "agents = ['sac', 'per']\n" + scale + "agents = ['sac']\n"
             "settings = { per_refresh = 'call' }\n",
             r"scale\.quick\.settings\.per_refresh applies to the PER agents",
+        ),
+        (  # a scale's own agents hear the suite's settings too, and here none reads it
+            "agents = ['sac']\nsettings = { mixup_reward = 'faithful' }\n"
+            + scale
+            + "agents = ['sac-utd20']\n",
+            r"settings\.mixup_reward applies .*\(sac, sac-utd20\) reads it",
         ),
         (
             "agents = ['sac', 'lcer-cc']\n[agent_settings.sac]\nminibatch_backend = 'sklearn'\n"

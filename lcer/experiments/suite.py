@@ -309,7 +309,11 @@ def _check_settings_are_read(
         except ValueError:  # an unknown agent: the run's own check names it
             return True
 
-    places = [("settings", settings, agents)] + [
+    # the suite's own settings reach every agent of every scale
+    everyone = list(
+        dict.fromkeys(agents + [a for b in scales.values() for a in b.get("agents", [])])
+    )
+    places = [("settings", settings, everyone)] + [
         (f"scale.{scale}.settings", body.get("settings", {}), body.get("agents", agents))
         for scale, body in scales.items()
     ]
