@@ -265,6 +265,17 @@ def test_a_seed_that_has_just_begun_leaves_the_others_curve_whole(tmp_path, monk
     assert drawn["sac-utd20 (2 of 3 seeds)"] == 30  # the mean line over 30 evaluations
 
 
+def test_a_written_figure_is_closed(tmp_path):
+    import matplotlib.pyplot as plt
+
+    rows = [{"timesteps": s, "eval_mean": 1.0} for s in (1000, 2000)]
+    runs = [RunRecord("Hopper-v5", "sac", 0, "training", rows, tmp_path)]
+    before = plt.get_fignums()
+    for _ in range(3):
+        figures.learning_curves(runs, ["Hopper-v5"], ["sac"], tmp_path, "curves")
+    assert plt.get_fignums() == before  # a process writing many reports holds none of them
+
+
 def test_the_legend_sits_on_the_first_panel_with_curves(tmp_path, monkeypatch, recwarn):
     rows = [{"timesteps": s, "eval_mean": 1.0} for s in (1000, 2000)]
     runs = [RunRecord("ShadowHandReachHard-v1", "her-lcer-cc", 0, "training", rows, tmp_path)]

@@ -118,5 +118,5 @@ def _save(fig, out: Path, stem: str) -> list[Path]:
     with matplotlib.rc_context({"svg.hashsalt": "lcer-report"}):
         fig.savefig(png, dpi=120)
         fig.savefig(svg, dpi=120, metadata={"Date": None})
-    fig.clf()
+    _pyplot().close(fig)  # pyplot keeps every figure it made until closed: a leak per report
     return [png, svg]
