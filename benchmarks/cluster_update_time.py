@@ -118,7 +118,10 @@ def main() -> None:
             print(lines[-1], f"[{time.perf_counter() - start:.0f} s wall]", flush=True)
     print("\ncumulative cluster-update time in seconds\n")
     print("\n".join(lines))
-    _figure(results, checkpoints, args.budget)
+    if args.methods is None and set(args.envs) == set(ENVS):
+        _figure(results, checkpoints, args.budget)
+    else:  # the committed figure shows every method on every env
+        print("\n(a subset of envs or methods: results/cluster_update_time.png left as it is)")
     if ("hopper", "k-Means refit, ours (LCER-RM)") in results:
         rm = results[("hopper", "k-Means refit, ours (LCER-RM)")][-1]
         knn = results[("hopper", "k-NN, faiss (NMER)")][-1]
