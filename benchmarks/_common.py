@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import time
@@ -124,3 +125,17 @@ def load_cc_checkpoint(checkpoint: Path):
     if getattr(buffer, "variant", None) != "cc":
         sys.exit(f"{path}: not an LCER-CC buffer")
     return buffer, json.loads((checkpoint.parent.parent / "config.json").read_text())
+
+
+def result_name(text: str) -> str:
+    """The argparse type of ``--out NAME``: part of a file name in benchmarks/results/."""
+    if not text or "/" in text or text in (".", ".."):
+        raise argparse.ArgumentTypeError(f"expected a name for benchmarks/results/, not {text!r}")
+    return text
+
+
+def print_and_write(text: str, prefix: str, out: str | None) -> None:
+    """Print a benchmark's report; with ``out``, also write results/PREFIX_OUT.md."""
+    print(text)
+    if out:
+        (RESULTS / f"{prefix}_{out}.md").write_text(text, encoding="utf-8")

@@ -32,7 +32,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, load_cc_checkpoint, machine_line, oldest_first_slots
+from _common import (
+    load_cc_checkpoint,
+    machine_line,
+    oldest_first_slots,
+    print_and_write,
+    result_name,
+)
 from sklearn.cluster import KMeans
 
 from lcer.clustering import MINIBATCH_BACKENDS, inertia, make_minibatch_kmeans, nearest_center
@@ -90,11 +96,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=250, help="rows per cluster update")
     parser.add_argument("--replays", type=int, default=3, help="replays (seeds) per backend")
     parser.add_argument(
-        "--out", help="a name: writes benchmarks/results/cc_cluster_quality_NAME.md"
+        "--out", type=result_name, help="write benchmarks/results/cc_cluster_quality_OUT.md"
     )
     args = parser.parse_args()
-    if args.out is not None and ("/" in args.out or not args.out):
-        parser.error(f"--out takes a name, not a path: {args.out!r}")
     lines = [f"# LCER-CC cluster coverage\n\n{machine_line()}\n"]
     for checkpoint in args.checkpoints:
         buffer, config = load_cc_checkpoint(checkpoint)
@@ -119,9 +123,7 @@ def main() -> None:
             )
         lines.append("")
     text = "\n".join(lines)
-    print(text)
-    if args.out:
-        (RESULTS / f"cc_cluster_quality_{args.out}.md").write_text(text)
+    print_and_write(text, "cc_cluster_quality", args.out)
 
 
 if __name__ == "__main__":

@@ -26,7 +26,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, load_cc_checkpoint, machine_line, oldest_first_slots
+from _common import (
+    load_cc_checkpoint,
+    machine_line,
+    oldest_first_slots,
+    print_and_write,
+    result_name,
+)
 
 from lcer.clustering import nearest_center
 
@@ -92,7 +98,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("checkpoints", nargs="+", type=Path)
     parser.add_argument("--bins", type=int, default=10)
-    parser.add_argument("--out", help="write benchmarks/results/cc_label_staleness_OUT.md")
+    parser.add_argument(
+        "--out", type=result_name, help="write benchmarks/results/cc_label_staleness_OUT.md"
+    )
     args = parser.parse_args()
     lines = [f"# LCER-CC label staleness\n\n{machine_line()}\n"]
     for checkpoint in args.checkpoints:
@@ -108,9 +116,7 @@ def main() -> None:
             "",
         ]
     text = "\n".join(lines)
-    print(text)
-    if args.out:
-        (RESULTS / f"cc_label_staleness_{args.out}.md").write_text(text)
+    print_and_write(text, "cc_label_staleness", args.out)
 
 
 if __name__ == "__main__":

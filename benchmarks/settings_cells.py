@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import RESULTS, machine_line
+from _common import machine_line, print_and_write, result_name
 
 
 def grouped_cells(folders: list[Path], by: list[str], steps: list[int]) -> list[str]:
@@ -62,7 +62,9 @@ def main() -> None:
     parser.add_argument("folders", nargs="+", type=Path, help="folders of run directories")
     parser.add_argument("--by", required=True, help="run settings to split by, comma-separated")
     parser.add_argument("--steps", required=True, help="policy steps, comma-separated")
-    parser.add_argument("--out", help="also write benchmarks/results/settings_cells_OUT.md")
+    parser.add_argument(
+        "--out", type=result_name, help="also write benchmarks/results/settings_cells_OUT.md"
+    )
     args = parser.parse_args()
     try:
         steps = [int(s) for s in args.steps.split(",")]
@@ -76,9 +78,7 @@ def main() -> None:
         *grouped_cells(args.folders, [s for s in args.by.split(",") if s], steps),
     ]
     text = "\n".join(lines) + "\n"
-    print(text)
-    if args.out:
-        (RESULTS / f"settings_cells_{args.out}.md").write_text(text, encoding="utf-8")
+    print_and_write(text, "settings_cells", args.out)
 
 
 if __name__ == "__main__":
