@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import pickle
 import platform
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -113,10 +116,6 @@ def oldest_first_slots(buffer) -> np.ndarray:
 
 def load_cc_checkpoint(checkpoint: Path):
     """An LCER-CC checkpoint's replay buffer and its run's config, or exit naming the file."""
-    import json
-    import pickle
-    import sys
-
     path = checkpoint / "replay_buffer.pkl"
     if not path.is_file():
         sys.exit(f"{path}: no replay buffer in this checkpoint")

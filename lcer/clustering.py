@@ -9,6 +9,7 @@ used by LCER-CC, and :func:`knn_indices` the neighbourhoods of NMER. Arrays are 
 from __future__ import annotations
 
 import contextlib
+import functools
 from typing import Protocol
 
 import faiss
@@ -451,14 +452,15 @@ class SklearnMiniBatchKMeans(_OnlineKMeans):
         return self.predict(x)
 
 
-_CONTROLLER: list[ThreadpoolController] = []
+@functools.cache
+def _thread_pools() -> ThreadpoolController:
+    """The process' thread pools, found once (scikit-learn's OpenMP is loaded by then)."""
+    return ThreadpoolController()
 
 
 def _one_openmp_thread() -> contextlib.AbstractContextManager:
     """OpenMP at one thread for a fit of a few hundred rows (see SklearnMiniBatchKMeans)."""
-    if not _CONTROLLER:  # found once: it lists the libraries loaded by then
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1, user_api="openmp")
+    return _thread_pools().limit(limits=1, user_api="openmp")
 
 
 def make_minibatch_kmeans(backend: str, n_clusters: int, assign_backend: str = "auto"):

@@ -242,7 +242,7 @@ def resolve_config(
                 f"{named_algo!r}, and algo={layered['algo']!r} was given too"
             )
         layered["algo"] = named_algo
-    unread = [name for name in layered if not agent_reads(agent, name)]
+    unread = [name for name in layered if not spec_reads(spec, name)]
     if unread:  # even at its default value: a flag that is given must do something
         name = unread[0]
         raise ValueError(
@@ -405,10 +405,10 @@ def validate(config: RunConfig) -> None:
     for name, choices in _CHOICES.items():
         if getattr(config, name) not in choices:
             raise ValueError(f"{name} must be one of {choices}, got {getattr(config, name)!r}")
-    for name, (reads, _) in AGENT_SETTINGS.items():
+    for name in AGENT_SETTINGS:
         # a config read back (config.json, RunConfig(...)) names no flags: its value tells
         value = getattr(config, name)
-        if value != FIELDS[name].default and not reads(config.agent_spec):
+        if value != FIELDS[name].default and not spec_reads(config.agent_spec, name):
             raise ValueError(unread_setting_error(config.agent, name, value))
     if config.insert == "episode" and config.agent_spec.her:
         raise ValueError(
@@ -509,12 +509,15 @@ AGENT_SETTINGS: dict[str, tuple[Callable[[AgentSpec], bool], str]] = {
 }
 
 
+def spec_reads(spec: AgentSpec, name: str) -> bool:
+    """Whether an agent reads setting ``name``: every agent reads every setting but those of
+    ``AGENT_SETTINGS``."""
+    return name not in AGENT_SETTINGS or AGENT_SETTINGS[name][0](spec)
+
+
 def agent_reads(agent: str, name: str) -> bool:
-    """Whether run label ``agent`` (``lcer-cc``, ``crossq/lcer-rm``) reads setting ``name``:
-    every agent reads every setting but those of ``AGENT_SETTINGS``."""
-    if name not in AGENT_SETTINGS:
-        return True
-    return AGENT_SETTINGS[name][0](parse_agent(split_run_label(agent)[1]))
+    """:func:`spec_reads` of a run label (``lcer-cc``, ``crossq/lcer-rm``)."""
+    return spec_reads(parse_agent(split_run_label(agent)[1]), name)
 
 
 def unread_setting_error(agent: str, name: str, value: Any) -> str:

@@ -76,13 +76,6 @@ class Suite:
             )
         return self.scales[scale]
 
-    def _reads(self, agent: str, name: str) -> bool:
-        if self.kind != "training":
-            return True
-        from lcer.config import agent_reads
-
-        return agent_reads(agent, name)
-
     def jobs(self, scale: str) -> list[Job]:
         """One job per (env, agent, seed): seed by seed, slowest agents first in each."""
         chosen = self.scale(scale)
@@ -94,7 +87,9 @@ class Suite:
             for agent in agents:
                 # the suite's settings reach the agents that read them (parse_suite checks
                 # that one does); an agent's own settings, whole
-                shared = {k: v for k, v in settings.items() if self._reads(agent, k)}
+                shared = {
+                    k: v for k, v in settings.items() if self.kind != "training" or _reads(agent, k)
+                }
                 own = {**shared, **self.agent_settings.get(agent, {})}
                 for seed in self.seeds:
                     if self.kind == "compute-time":
@@ -261,7 +256,10 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
         scale: _parse_scale(body, f"{where}, scale.{scale}") for scale, body in scales.items()
     }
     agent_settings = _typed(data, "agent_settings", dict, where, default={})
-    named = set(agents).union(*(body.get("agents", ()) for body in parsed.values()))
+    # every agent of every scale, in the order the suite names them
+    named = list(
+        dict.fromkeys([*agents, *(a for b in parsed.values() for a in b.get("agents", ()))])
+    )
     for agent, own in agent_settings.items():
         if agent not in named:
             raise ValueError(
@@ -277,7 +275,7 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
                 "suite shares (the scale's steps, the seeds, the folder's protocol)"
             )
     if kind == "training":
-        _check_settings_are_read(where, agents, settings, parsed, agent_settings)
+        _check_settings_are_read(where, agents, named, settings, parsed, agent_settings)
     return Suite(
         name=name,
         envs=envs,
@@ -292,41 +290,45 @@ def parse_suite(data: dict[str, Any], source: str) -> Suite:
     )
 
 
+def _reads(agent: str, name: str) -> bool:
+    """Whether ``agent`` reads setting ``name``; an unknown agent does (its run's own check
+    names it, with the agents there are)."""
+    from lcer.config import agent_reads
+
+    try:
+        return agent_reads(agent, name)
+    except ValueError:
+        return True
+
+
 def _check_settings_are_read(
     where: str,
     agents: list[str],
+    named: list[str],
     settings: dict[str, Any],
     scales: dict[str, dict[str, Any]],
     agent_settings: dict[str, dict[str, Any]],
 ) -> None:
     """A setting only some agents read (``lcer.config.AGENT_SETTINGS``) must reach one: the
-    suite's (or a scale's) settings go to the agents that read them, an agent's own to it."""
-    from lcer.config import AGENT_SETTINGS, agent_reads, unread_setting_error
+    suite's (or a scale's) settings go to the agents that read them, an agent's own to it.
+    ``agents``: the suite's list (a scale without its own reaches those); ``named``: every
+    agent of every scale (the suite's own settings reach them all)."""
+    from lcer.config import AGENT_SETTINGS, unread_setting_error
 
-    def reads(agent: str, name: str) -> bool:
-        try:
-            return agent_reads(agent, name)
-        except ValueError:  # an unknown agent: the run's own check names it
-            return True
-
-    # the suite's own settings reach every agent of every scale
-    everyone = list(
-        dict.fromkeys(agents + [a for b in scales.values() for a in b.get("agents", [])])
-    )
-    places = [("settings", settings, everyone)] + [
+    places = [("settings", settings, named)] + [
         (f"scale.{scale}.settings", body.get("settings", {}), body.get("agents", agents))
         for scale, body in scales.items()
     ]
     for place, values, readers in places:
         for name in sorted(set(values) & set(AGENT_SETTINGS)):
-            if not any(reads(agent, name) for agent in readers):
+            if not any(_reads(agent, name) for agent in readers):
                 raise ValueError(
                     f"{where}: {place}.{name} applies to {AGENT_SETTINGS[name][1]}, and none "
                     f"of the agents it reaches ({', '.join(readers)}) reads it"
                 )
     for agent, own in agent_settings.items():
         for name in sorted(own):
-            if not reads(agent, name):
+            if not _reads(agent, name):
                 raise ValueError(
                     f"{where}: agent_settings.{agent}: "
                     + unread_setting_error(agent, name, own[name])
