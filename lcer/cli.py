@@ -40,6 +40,13 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
     parser.add_argument("--config", metavar="FILE.toml", help="flat TOML of settings")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(
+        "--cores",
+        type=_core_list,
+        help="run on these cores only, with as many BLAS / OpenMP / JAX / torch threads, "
+        "comma-separated (e.g. 1: one run per core beside others; unpinned two-thread JAX "
+        "next to busy processes runs several times slower)",
+    )
+    parser.add_argument(
         "--checkpoint-minutes",
         type=float,
         default=SAFETY_CHECKPOINT_MINUTES,
@@ -202,6 +209,13 @@ def build_parser() -> OneLineParser:
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     """Set-up errors (flags, config file, env id, run dir) are usage errors; the run is not."""
+    if args.cores is not None:  # before JAX and torch start their thread pools
+        from lcer.experiments.runner import pin_to_cores, usable_cores
+
+        try:
+            pin_to_cores(usable_cores(args.cores))
+        except ValueError as exc:
+            parser.error(f"--{exc}")
     overrides = overrides_from_args(args, skip=("env", "agent"))
     if not args.checkpoint_minutes >= 0:  # also NaN
         parser.error(f"--checkpoint-minutes must be >= 0, got {args.checkpoint_minutes!r}")

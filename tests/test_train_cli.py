@@ -301,6 +301,11 @@ def test_resuming_a_finished_run_is_a_no_op(tmp_path, capsys):
         (["--env", "Pendulum-v1", "--agent", "lcer-rm"], "--termination never"),
         (["--env", "CartPole-v1", "--agent", "sac"], "Discrete action space"),
         (["--env", "Hopper-v5"], "--env and --agent are required"),
+        (  # checked before anything is pinned: this test process keeps its cores
+            ["--env", "Hopper-v5", "--agent", "sac", "--cores", "4096"],
+            "--cores: 4096 not usable here; this process may run on cores",
+        ),
+        (["--env", "Hopper-v5", "--agent", "sac", "--cores", "x"], "expected comma-separated"),
         (["--resume", "/nonexistent/run"], "not a run directory"),
         (["--env", "Hopper-v5", "--agent", "sac", "--config", "/no/file.toml"], "does not exist"),
     ],
@@ -356,6 +361,51 @@ def test_cli_entry_point_exit_code():
     assert result.stderr.strip().splitlines() == [
         "lcer train: error: gamma must lie in (0, 1], got 2.0"
     ]
+
+
+PINNED_RUN = """
+import json, os, pathlib, sys, threadpoolctl
+from lcer.cli import main
+
+def threads():
+    for task in pathlib.Path("/proc/self/task").iterdir():
+        status = (task / "status").read_text().splitlines()
+        cpus = next(line.split()[1] for line in status if line.startswith("Cpus_allowed_list"))
+        yield task.name, cpus
+
+before, started = sorted(os.sched_getaffinity(0)), dict(threads())
+rc = main(sys.argv[1:])
+new = sorted({cpus for tid, cpus in threads() if tid not in started})
+pools = threadpoolctl.threadpool_info()
+blas = sorted({pool["num_threads"] for pool in pools if pool["user_api"] == "blas"})
+print(json.dumps({"rc": rc, "before": before, "cores": sorted(os.sched_getaffinity(0)),
+                  "new_threads_on": new, "blas_threads": blas}))
+"""
+
+
+def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path):
+    """Started with every core, ``--cores C`` keeps the run and the threads that JAX, torch and
+    the rest start on C, and numpy's BLAS pool (started before the pin) at one thread."""
+    core = min(os.sched_getaffinity(0))  # a core this pytest worker may use
+    everywhere = set(range(os.cpu_count() or 1))
+    if len(everywhere) < 2:
+        pytest.skip("one core: a pinned run looks like an unpinned one")
+    args = ["train", "--env", "InvertedPendulum-v5", "--agent", "sac", "--out", str(tmp_path)]
+    result = subprocess.run(
+        [sys.executable, "-c", PINNED_RUN, *args, *TINY, "--cores", str(core)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        preexec_fn=lambda: os.sched_setaffinity(0, everywhere),  # wider than this worker's
+    )
+    assert result.returncode == 0, result.stderr
+    seen = json.loads(result.stdout.strip().splitlines()[-1])
+    if len(seen["before"]) < 2:
+        pytest.skip("the child could not be given a second core")
+    assert seen["rc"] == 0
+    assert seen["cores"] == [core]
+    assert seen["new_threads_on"] == [str(core)]
+    assert seen["blas_threads"] == [1]
 
 
 def _can_render():

@@ -2,7 +2,7 @@
 
 Two-thread PyTorch or JAX slows several-fold next to another busy process on a small machine,
 so every worker owns its share of the cores (``os.sched_setaffinity``, the only limit JAX
-obeys) and OpenMP / torch use that many threads (numpy's OpenBLAS: see ``_pin``). A job
+obeys) and BLAS / OpenMP / torch use that many threads (``pin_to_cores``). A job
 whose run directory exists is resumed (or reused when finished), so an interrupted batch
 picks up where it stopped.
 """
@@ -33,6 +33,7 @@ __all__ = [
     "core_shares",
     "death_message",
     "limit_threads",
+    "pin_to_cores",
     "record_failure",
     "run_jobs",
     "usable_cores",
@@ -98,20 +99,26 @@ def usable_cores(cores: list[int] | None = None) -> list[int]:
     return sorted(set(cores))
 
 
-def _pin(share: list[int]) -> None:
-    """The worker on its cores. numpy is loaded by then (unpickling the job loads it), so
-    its OpenBLAS keeps the thread count it started with (2 on a 2-core machine) on the one
-    core: measured alike there (a 50k x 1000 nearest-centre search 58-85 ms at two threads,
-    68-72 ms at one, 24 December 2026), and left so that runs resume as they began."""
-    os.sched_setaffinity(0, set(share))
-    limit_threads(len(share))
+def pin_to_cores(cores: list[int]) -> None:
+    """This process on ``cores``, with BLAS / OpenMP / torch pools of that many threads.
+
+    A thread keeps the affinity it was started with, so this must come before JAX or torch
+    start their pools. numpy is loaded by then (``lcer train``'s settings, or unpickling a
+    suite's job), and its OpenBLAS threads, started before the pin, may run elsewhere: they
+    are cut to the new count in place (threadpoolctl), so they stay idle. Thread counts do not
+    change the numbers (``tests/test_stream_replay.py``)."""
+    import threadpoolctl
+
+    os.sched_setaffinity(0, set(cores))
+    limit_threads(len(cores))
+    threadpoolctl.threadpool_limits(limits=len(cores))
 
 
 def _job_process(job: Job, out: str, share: list[int], conn: Connection) -> None:
     """A worker: pinned to ``share``, runs one job and sends back ``(rows, error)``. Ctrl-C
     reaches the whole process group; the suite stops its workers itself (SIGTERM), once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _pin(share)
+    pin_to_cores(share)
     try:
         conn.send(execute(job, out))
     except KeyboardInterrupt as stop:  # a stop is expected: one line, not a traceback
