@@ -43,8 +43,7 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         "--cores",
         type=_core_list,
         help="run on these cores only, with as many BLAS / OpenMP / JAX / torch threads, "
-        "comma-separated (e.g. 1: one run per core beside others; unpinned two-thread JAX "
-        "next to busy processes runs several times slower)",
+        "comma-separated (e.g. 1: one run per core, beside other runs; not a run setting)",
     )
     parser.add_argument(
         "--checkpoint-minutes",
