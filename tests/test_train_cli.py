@@ -1,6 +1,7 @@
 """``lcer train`` / ``lcer enjoy`` end to end: every agent, resume after a kill, seeding,
 bad input. Runs are tiny (a few hundred steps, small networks) to keep the suite fast."""
 
+import contextlib
 import json
 import os
 import signal
@@ -383,6 +384,12 @@ print(json.dumps({"rc": rc, "before": before, "cores": sorted(os.sched_getaffini
 """
 
 
+def _widen_affinity(cores: set[int]) -> None:
+    """A child on more cores than its pinned pytest worker (as far as the machine allows)."""
+    with contextlib.suppress(OSError):
+        os.sched_setaffinity(0, cores)
+
+
 def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path):
     """Started with every core, ``--cores C`` keeps the run and the threads that JAX, torch and
     the rest start on C, and numpy's BLAS pool (started before the pin) at one thread."""
@@ -396,7 +403,7 @@ def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path):
         capture_output=True,
         text=True,
         timeout=300,
-        preexec_fn=lambda: os.sched_setaffinity(0, everywhere),  # wider than this worker's
+        preexec_fn=lambda: _widen_affinity(everywhere),
     )
     assert result.returncode == 0, result.stderr
     seen = json.loads(result.stdout.strip().splitlines()[-1])
