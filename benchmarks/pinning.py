@@ -96,7 +96,9 @@ def measure(
     args = _train_args(out, name, run.steps, run.env, run.agent)
     args += ["--cores", cores] if cores else []
     before, start = _neighbour_steps(neighbours), time.time()
-    subprocess.run(args, check=True, capture_output=True, start_new_session=True)
+    done = subprocess.run(args, capture_output=True, text=True, start_new_session=True)
+    if done.returncode != 0:
+        sys.exit(f"the measured run {name} failed ({done.returncode}): {done.stderr[-2000:]}")
     after, minutes = _neighbour_steps(neighbours), (time.time() - start) / 60
     rows = _rows(out / name / "progress.csv")
     (s0, t0), (s1, t1) = rows[0], rows[-1]  # from the first row on: JIT compiled by then
@@ -112,6 +114,8 @@ def main() -> None:
     parser.add_argument("--agent", default=AGENT, help=f"the measured run's (default {AGENT})")
     parser.add_argument("--out", type=result_name, help="also write results/pinning_OUT.md")
     args = parser.parse_args()
+    if args.steps < 2 * ROW_EVERY or args.repeats < 1:
+        parser.error(f"--steps must be at least {2 * ROW_EVERY} and --repeats at least 1")
     cores = sorted(os.sched_getaffinity(0))
     if len(cores) < 2:
         sys.exit("pinning.py needs two usable cores (one neighbour on each)")
