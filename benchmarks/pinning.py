@@ -33,6 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _common import machine_line, print_and_write, result_name
 
+from lcer.rundir import RunDirectory
+
 ENV, AGENT = "Hopper-v5", "sac-utd20"
 ROW_EVERY = 25  # progress rows this often: the resolution of both timings
 
@@ -67,30 +69,27 @@ def _train_args(out: Path, name: str, steps: int, env: str = ENV, agent: str = A
     ]
 
 
-def _rows(progress: Path) -> list[tuple[float, float]]:
+def _rows(run: RunDirectory) -> list[tuple[float, float]]:
     """(policy steps, training seconds) of each progress row written so far."""
-    if not progress.exists():
-        return []
-    lines = progress.read_text().splitlines()[1:]
-    return [(float(line.split(",")[0]), float(line.split(",")[2])) for line in lines]
+    return [(row["timesteps"], row["wall_time_s"]) for row in run.read_progress()]
 
 
-def _wait_for_rows(progress: Path, n: int, process: subprocess.Popen, timeout: float) -> None:
+def _wait_for_rows(run: RunDirectory, n: int, process: subprocess.Popen, timeout: float) -> None:
     deadline = time.time() + timeout
-    while len(_rows(progress)) < n:
+    while len(_rows(run)) < n:
         if process.poll() is not None:
-            sys.exit(f"{progress.parent}: the run ended early ({process.returncode})")
+            sys.exit(f"{run.path}: the run ended early ({process.returncode})")
         if time.time() > deadline:
-            sys.exit(f"{progress.parent}: no {n} progress rows in {timeout:.0f} s")
+            sys.exit(f"{run.path}: no {n} progress rows in {timeout:.0f} s")
         time.sleep(1)
 
 
-def _neighbour_steps(progresses: list[Path]) -> list[float]:
-    return [_rows(p)[-1][0] if _rows(p) else 0.0 for p in progresses]
+def _neighbour_steps(neighbours: list[RunDirectory]) -> list[float]:
+    return [rows[-1][0] if (rows := _rows(run)) else 0.0 for run in neighbours]
 
 
 def measure(
-    out: Path, name: str, run: argparse.Namespace, cores: str | None, neighbours: list[Path]
+    out: Path, name: str, run: argparse.Namespace, cores: str | None, neighbours: list[RunDirectory]
 ):
     """(training seconds per 100 steps, the neighbours' mean steps per minute meanwhile)."""
     args = _train_args(out, name, run.steps, run.env, run.agent)
@@ -100,7 +99,7 @@ def measure(
     if done.returncode != 0:
         sys.exit(f"the measured run {name} failed ({done.returncode}): {done.stderr[-2000:]}")
     after, minutes = _neighbour_steps(neighbours), (time.time() - start) / 60
-    rows = _rows(out / name / "progress.csv")
+    rows = _rows(RunDirectory(out / name))
     (s0, t0), (s1, t1) = rows[0], rows[-1]  # from the first row on: JIT compiled by then
     rate = float(np.mean([(a - b) / minutes for a, b in zip(after, before, strict=True)]))
     return 100 * (t1 - t0) / (s1 - s0), rate
@@ -130,17 +129,17 @@ def main() -> None:
             )
             for core in cores[:2]
         ]
-        progresses = [out / f"neighbour{core}" / "progress.csv" for core in cores[:2]]
+        runs = [RunDirectory(out / f"neighbour{core}") for core in cores[:2]]
         try:
-            for progress, process in zip(progresses, neighbours, strict=True):
-                _wait_for_rows(progress, 2, process, timeout=600)  # both past their JIT
+            for run, process in zip(runs, neighbours, strict=True):
+                _wait_for_rows(run, 2, process, timeout=600)  # both past their JIT
             times: dict[str, list[tuple[float, float]]] = {"unpinned": [], "--cores": []}
             for repeat in range(args.repeats):
                 order = ["unpinned", "--cores"] if repeat % 2 == 0 else ["--cores", "unpinned"]
                 for variant in order:
                     core = str(cores[0]) if variant == "--cores" else None
                     name = f"measured_{variant.strip('-')}_{repeat}"
-                    times[variant].append(measure(out, name, args, core, progresses))
+                    times[variant].append(measure(out, name, args, core, runs))
         finally:
             for process in neighbours:
                 process.kill()
