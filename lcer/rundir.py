@@ -34,6 +34,10 @@ PROGRESS_COLUMNS = [
     "timesteps",  # the thesis' step: policy steps after the warm-up (see count_warmup)
     "env_steps",  # every env step, the warm-up's included
     "wall_time_s",
+    # CPU time of the training process (all its threads) so far: unlike the wall time it does
+    # not count a pause (SIGSTOP) or the turns a neighbour on a shared core takes; empty where
+    # the run resumed from an older lcer's checkpoint, which did not record it
+    "cpu_time_s",
     "episodes",
     "gradient_steps",
     "cluster_updates",

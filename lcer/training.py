@@ -300,14 +300,16 @@ def _train_in(
     eval_envs = [task_env(config) for _ in range(config.eval_episodes)]
     if config.normalize_observations:  # Table B.3's "normalizing states and goals"
         env = _normalized(env, config, None)
-    start_step, start_env_step, wall_offset, resumed_from = 0, 0, 0.0, None
+    start_step, start_env_step, resumed_from = 0, 0, None
+    clock_offsets = (0.0, 0.0)  # the wall and CPU time of the run before this process
     spent = dict.fromkeys(SPENT_KEYS, 0.0)
     loaded = _load_newest_intact_checkpoint(config, run, env, algorithm) if resume else None
     checkpoint = None
     if loaded is not None:
         checkpoint, model, env = loaded
         state = run.checkpoint_state(checkpoint)
-        start_step, wall_offset = int(state["timesteps"]), float(state["wall_time_s"])
+        start_step = int(state["timesteps"])
+        clock_offsets = (float(state["wall_time_s"]), float(state.get("cpu_time_s", math.nan)))
         # NaN where an older lcer wrote the checkpoint: those totals are unknown from here on
         spent = {key: float(state.get(key, math.nan)) for key in SPENT_KEYS}
         start_env_step = int(state.get("env_steps", start_step + config.warmup_offset))
@@ -321,7 +323,7 @@ def _train_in(
     model.set_logger(configure(str(run.tensorboard_dir), ["tensorboard"]))
     stop = StopRequest()
     callback = RunCallback(
-        config, run, eval_envs, wall_offset, progress, stop, resumed_from, 60.0 * minutes, spent
+        config, run, eval_envs, clock_offsets, progress, stop, resumed_from, 60.0 * minutes, spent
     )
     callbacks: Any = callback
     extra = config.agent_spec.method.callback
@@ -346,7 +348,7 @@ def _train_in(
             {
                 "timesteps": config.steps,
                 "env_steps": config.total_env_steps,
-                "wall_time_s": callback.wall_time(),
+                **callback.clocks(),
                 **callback.spent_rounded(),
             }
         )
@@ -521,7 +523,7 @@ class RunCallback(BaseCallback):
         config: RunConfig,
         run: RunDirectory,
         eval_envs: list[Any],
-        wall_offset: float,
+        clock_offsets: tuple[float, float],
         progress: bool,
         stop: StopRequest,
         resumed_from: int | None,
@@ -536,8 +538,9 @@ class RunCallback(BaseCallback):
         self._saved_at = time.perf_counter()
         self._checkpoint_due = False
         self._unwritten_rows: list[dict[str, Any]] = []  # rows wait for their checkpoint
-        self.wall_offset = wall_offset
+        self.wall_offset, self.cpu_offset = clock_offsets  # NaN CPU offset: unknown
         self.session_start = time.perf_counter()
+        self.session_cpu_start = time.process_time()
         self.show_progress = progress
         self.bar: Any = None
         self.last_eval = float("nan")
@@ -548,6 +551,13 @@ class RunCallback(BaseCallback):
 
     def wall_time(self) -> float:
         return self.wall_offset + time.perf_counter() - self.session_start
+
+    def cpu_time(self) -> float:
+        """The process's CPU time since this session began, plus the run's before it."""
+        return self.cpu_offset + time.process_time() - self.session_cpu_start
+
+    def clocks(self) -> dict[str, float]:
+        return {"wall_time_s": round(self.wall_time(), 3), "cpu_time_s": round(self.cpu_time(), 3)}
 
     def spent_rounded(self) -> dict[str, float]:
         return {key: round(value, 3) for key, value in self.spent.items()}
@@ -598,7 +608,7 @@ class RunCallback(BaseCallback):
         if step > 0 and step != self._saved_step:  # none in the warm-up: a resume starts over
             started = time.perf_counter()
             state = {
-                "wall_time_s": round(self.wall_time(), 3),
+                **self.clocks(),
                 **self.spent_rounded(),
                 "env_steps": int(self.num_timesteps),
                 "row": self._unwritten_rows[-1] if self._unwritten_rows else None,
@@ -650,7 +660,7 @@ class RunCallback(BaseCallback):
         row = {
             "timesteps": step,
             "env_steps": int(self.num_timesteps),
-            "wall_time_s": round(self.wall_time(), 3),
+            **self.clocks(),
             "episodes": int(self.model._episode_num),
             "gradient_steps": int(self.model._n_updates),
             "cluster_updates": int(getattr(buffer, "n_cluster_updates", 0)),

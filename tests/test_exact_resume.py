@@ -16,7 +16,13 @@ from lcer.exact_resume import RESUME_STATE
 from lcer.rundir import RunDirectory, file_digest
 from lcer.training import RunCallback, learner_class
 
-TIMING = ("wall_time_s", "cluster_update_time_s", "eval_time_s", "checkpoint_time_s")
+TIMING = (
+    "wall_time_s",
+    "cpu_time_s",
+    "cluster_update_time_s",
+    "eval_time_s",
+    "checkpoint_time_s",
+)
 HOPPER = "Hopper-v5"  # the first policies fall within ~10 steps: a stop between two ends
 HER = [*MIXUP, "--eval-every", "150", "--checkpoint-every", "150"]  # 50-step episodes
 

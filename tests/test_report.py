@@ -43,6 +43,7 @@ def write_runs(folder, suite=True):
             row["cluster_updates"] = 5 * (i + 1) if agent == "lcer-rm" else 0
             if agent == "lcer-rm":  # the sac runs come from an lcer that did not time these
                 row["eval_time_s"], row["checkpoint_time_s"] = 12.0 * (i + 1), 1.2 * (i + 1)
+                row["cpu_time_s"] = 54.0 * (i + 1) * (seed + 1)  # a run paused for a tenth
             run.append_progress(row)
     if suite:
         info = {
@@ -94,11 +95,13 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert "| sac | 92 (12) | 77 (14) | 948 (27) |" in report  # the thesis' full row
     assert "v5" in report and "v2" in report
     # per run: wall time 600 s = 0.17 h, 2.0 min per 1k steps, 15 s of it in 25 cluster
-    # updates (0.60 s each), 60 s in evaluations and 6 s in checkpoints; a run without
-    # updates has no cost per update, one without the harness's timings no shares of it
+    # updates (0.60 s each), 60 s in evaluations and 6 s in checkpoints, 540 s of CPU time
+    # (0.15 h); a run without updates has no cost per update, one without the harness's
+    # timings no shares of it and no CPU time
     run = "| InvertedPendulum-v5 | {} | {} | 5000 | 5000 | {} |"
-    assert run.format("lcer-rm", 1, "0.17 | 2.0 | 25 | 15 | 0.60 | 2.5% | 10.0% | 1.0%") in report
-    assert run.format("sac", 2, "0.25 | 3.0 | 0 | 0 | - | 0.0% | - | -") in report
+    cells = "0.17 | 0.15 | 2.0 | 25 | 15 | 0.60 | 2.5% | 10.0% | 1.0%"
+    assert run.format("lcer-rm", 1, cells) in report
+    assert run.format("sac", 2, "0.25 | - | 3.0 | 0 | 0 | - | 0.0% | - | -") in report
     for name in ("learning_curves.png", "learning_curves.svg"):
         assert (tmp_path / "rep" / name).stat().st_size > 1000
     assert (tmp_path / "rep" / "learning_curves.png").read_bytes()[:4] == b"\x89PNG"

@@ -216,6 +216,7 @@ def test_resume_after_a_killed_process(tmp_path, how):
     assert run.progress_path.read_text().splitlines()[: len(before)] == before  # rows stay
     assert np.all(np.diff([r["gradient_steps"] for r in rows]) > 0)
     assert np.all(np.diff([r["wall_time_s"] for r in rows]) > 0)
+    assert np.all(np.diff([r["cpu_time_s"] for r in rows]) > 0)  # it carries over too
     # the harness's own time carries over the resume: one evaluation more per row, the
     # checkpoints' total never falls, and both stay a part of the wall time
     assert np.all(np.diff([r["eval_time_s"] for r in rows]) > 0)
@@ -226,6 +227,38 @@ def test_resume_after_a_killed_process(tmp_path, how):
     finished = run.finished_state()
     assert finished["eval_time_s"] >= last["eval_time_s"]
     assert finished["checkpoint_time_s"] > last["checkpoint_time_s"]  # the last checkpoint
+    assert finished["cpu_time_s"] > last["cpu_time_s"]
+
+
+def test_cpu_time_leaves_out_a_pause_the_wall_time_counts(tmp_path):
+    """A run on one core, paused (SIGSTOP) for 3 s after its first row: the pause is in the
+    wall time of every later row and in none of their CPU times, which never pass the wall
+    time."""
+    core = min(os.sched_getaffinity(0))
+    env, agent = "InvertedPendulum-v5", "sac"
+    args = ["train", "--env", env, "--agent", agent, "--out", str(tmp_path), *TINY]
+    args += ["--steps", "1200", "--eval-every", "200", "--checkpoint-every", "200"]
+    process = subprocess.Popen(
+        [sys.executable, "-m", "lcer", *args, "--cores", str(core)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    run = RunDirectory(tmp_path / f"{env}_{agent}_s0")
+    _wait_for_rows(run.progress_path, 1, process)
+    process.send_signal(signal.SIGSTOP)
+    time.sleep(3.0)
+    process.send_signal(signal.SIGCONT)
+    _, stderr = process.communicate(timeout=120)
+    assert process.returncode == 0, stderr
+    rows = run.read_progress()
+    assert [r["timesteps"] for r in rows] == [200, 400, 600, 800, 1000, 1200]
+    wall, cpu = (np.array([r[key] for r in rows]) for key in ("wall_time_s", "cpu_time_s"))
+    assert cpu[0] > 0 and np.all(np.diff(cpu) > 0)
+    assert np.all(cpu <= wall + 0.01)  # one core: its threads together never pass the clock
+    gap = wall - cpu
+    assert gap[1:].min() - gap[0] >= 2.9
+    assert run.finished_state()["cpu_time_s"] >= cpu[-1]
 
 
 def test_resume_from_a_checkpoint_without_the_harness_timers(tmp_path):
@@ -235,7 +268,7 @@ def test_resume_from_a_checkpoint_without_the_harness_timers(tmp_path):
     checkpoint = run.latest_checkpoint()
     state_path = checkpoint / "state.json"
     record = json.loads(state_path.read_text())
-    for key in ("eval_time_s", "checkpoint_time_s"):
+    for key in ("eval_time_s", "checkpoint_time_s", "cpu_time_s"):
         assert key in record, record
         del record[key]
     state_path.write_text(json.dumps(record) + "\n")
@@ -246,6 +279,8 @@ def test_resume_from_a_checkpoint_without_the_harness_timers(tmp_path):
     assert all(r["eval_time_s"] > 0 for r in rows[:kept])
     assert all(np.isnan(r["eval_time_s"]) for r in rows[kept:])
     assert all(np.isnan(r["checkpoint_time_s"]) for r in rows[kept:])
+    assert all(r["cpu_time_s"] > 0 for r in rows[:kept])
+    assert all(np.isnan(r["cpu_time_s"]) for r in rows[kept:])
     assert np.all(np.diff([r["wall_time_s"] for r in rows]) > 0)
     assert np.isnan(run.finished_state()["eval_time_s"])
 

@@ -192,12 +192,14 @@ def _run_times(records: list[RunRecord]) -> list[str]:
         "neighbour search, MBPO's model fits: Table 5.11's 'fit dynamics model', without "
         "MBPO's rollouts), with the number of updates and their mean cost; then the shares "
         "spent in evaluations and in writing checkpoints ('-': a run from an lcer that did not "
-        "time them).",
+        "time them). The CPU time (the process's, all its threads) does not count a pause or "
+        "the turns a neighbour on a shared core took; it is '-' for a run that resumed from a "
+        "checkpoint of an lcer that did not record it.",
         "",
-        "| env | agent | seed | steps | gradient steps | wall time: h | per 1k steps: min "
-        "| cluster updates | cluster update: s | per update: s | cluster update share "
-        "| evaluation share | checkpoint share |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| env | agent | seed | steps | gradient steps | wall time: h | CPU time: h "
+        "| per 1k steps: min | cluster updates | cluster update: s | per update: s "
+        "| cluster update share | evaluation share | checkpoint share |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(value: float, text: str) -> str:
@@ -206,12 +208,14 @@ def _run_times(records: list[RunRecord]) -> list[str]:
     for r in sorted(records, key=lambda r: (r.env, r.agent, r.seed)):
         last, nan = r.rows[-1], float("nan")
         steps, wall = int(last["timesteps"]), last.get("wall_time_s", nan)
+        cpu = last.get("cpu_time_s", nan)
         update, grads = last.get("cluster_update_time_s", nan), last.get("gradient_steps", nan)
         count = last.get("cluster_updates", nan)
         per_update = update / count if count == count and count > 0 else nan
         cells = [
             cell(grads, f"{grads:.0f}"),
             cell(wall, f"{wall / 3600:.2f}"),
+            cell(cpu, f"{cpu / 3600:.2f}"),
             cell(wall, f"{wall / 60 / max(steps / 1000, 1e-9):.1f}"),
             cell(count, f"{count:.0f}"),
             cell(update, seconds_text(update)),
