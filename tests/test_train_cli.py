@@ -400,7 +400,7 @@ def test_cli_entry_point_exit_code():
 
 
 PINNED_RUN = """
-import json, os, pathlib, sys, threadpoolctl
+import json, os, pathlib, sys, threadpoolctl, torch
 from lcer.cli import main
 
 def threads():
@@ -415,7 +415,8 @@ new = sorted({cpus for tid, cpus in threads() if tid not in started})
 pools = threadpoolctl.threadpool_info()
 blas = sorted({pool["num_threads"] for pool in pools if pool["user_api"] == "blas"})
 print(json.dumps({"rc": rc, "before": before, "cores": sorted(os.sched_getaffinity(0)),
-                  "new_threads_on": new, "blas_threads": blas}))
+                  "new_threads_on": new, "blas_threads": blas,
+                  "torch_threads": torch.get_num_threads()}))
 """
 
 
@@ -425,16 +426,19 @@ def _widen_affinity(cores: set[int]) -> None:
         os.sched_setaffinity(0, cores)
 
 
-def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path):
+@pytest.mark.parametrize("framework", ["sbx", "sb3"])
+def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path, framework):
     """Started with every core, ``--cores C`` keeps the run and the threads that JAX, torch and
-    the rest start on C, and numpy's BLAS pool (started before the pin) at one thread."""
+    the rest start on C, and numpy's BLAS pool (started before the pin) and torch's (the SB3
+    learner's) at one thread."""
     core = min(os.sched_getaffinity(0))  # a core this pytest worker may use
     everywhere = set(range(os.cpu_count() or 1))
     if len(everywhere) < 2:
         pytest.skip("one core: a pinned run looks like an unpinned one")
     args = ["train", "--env", "InvertedPendulum-v5", "--agent", "sac", "--out", str(tmp_path)]
+    args += [*TINY, "--framework", framework, "--cores", str(core)]
     result = subprocess.run(
-        [sys.executable, "-c", PINNED_RUN, *args, *TINY, "--cores", str(core)],
+        [sys.executable, "-c", PINNED_RUN, *args],
         capture_output=True,
         text=True,
         timeout=300,
@@ -448,6 +452,7 @@ def test_cores_pins_the_run_and_every_thread_it_starts(tmp_path):
     assert seen["cores"] == [core]
     assert seen["new_threads_on"] == [str(core)]
     assert seen["blas_threads"] == [1]
+    assert seen["torch_threads"] == 1
 
 
 def _can_render():
