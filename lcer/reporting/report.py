@@ -115,6 +115,14 @@ def _report_text(
             f"Training time of the runs: {sum(walls) / 3600:.2f} h in all, the longest "
             f"{max(walls) / 60:.1f} min (each on its own core)."
         )
+    cpus = [r.rows[-1].get("cpu_time_s", float("nan")) for r in records if r.rows]
+    cpus = [c for c in cpus if c == c]
+    if cpus:  # runs of an older lcer, or resumed from its checkpoints, did not record it
+        lines[-1] += (
+            f" CPU time: {sum(cpus) / 3600:.2f} h in all"
+            + ("" if len(cpus) == len(records) else f" ({len(cpus)} runs recorded it)")
+            + "."
+        )
     if table_id:
         lines.append(f"Reproduces thesis Table {table_id}.")
     if compute:
