@@ -674,7 +674,7 @@ class RunCallback(BaseCallback):
             if not np.isnan(value):
                 self.logger.record(f"eval/{key.removeprefix('eval_')}", value)
         self.logger.record("time/cluster_update_time_s", row["cluster_update_time_s"])
-        for key in SPENT_KEYS:  # unknown (NaN) after a resume from an older lcer's checkpoint
+        for key in (*SPENT_KEYS, "cpu_time_s"):  # NaN: resumed from an older lcer's checkpoint
             if not math.isnan(row[key]):
                 self.logger.record(f"time/{key}", row[key])
         self.logger.record("buffer/nonfinite_skipped", row["nonfinite_skipped"])

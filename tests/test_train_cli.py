@@ -95,7 +95,7 @@ def test_every_agent_trains_and_writes_its_run_directory(tmp_path, agent, extra)
         assert config.gradient_steps == 2
     assert run.final_model_path.is_file() and run.finished_state()["finished"]
     assert _tensorboard_tags(run.tensorboard_dir) >= {
-        "eval/mean", "eval/iqr", "time/eval_time_s", "time/checkpoint_time_s"
+        "eval/mean", "eval/iqr", "time/eval_time_s", "time/checkpoint_time_s", "time/cpu_time_s"
     }  # fmt: skip
     assert len(run.checkpoints()) == 2
     assert (run.latest_checkpoint() / "replay_buffer.pkl").is_file()
