@@ -113,7 +113,8 @@ def _report_text(
     if walls:
         lines.append(
             f"Training time of the runs: {sum(walls) / 3600:.2f} h in all, the longest "
-            f"{max(walls) / 60:.1f} min (each on its own core)."
+            f"{max(walls) / 60:.1f} min (wall time: a pause and a shared core's other work "
+            "count in it)."
         )
     cpus = [r.rows[-1].get("cpu_time_s", float("nan")) for r in records if r.rows]
     cpus = [c for c in cpus if c == c]
