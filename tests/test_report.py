@@ -96,7 +96,7 @@ def test_report_tables_match_a_hand_computation(tmp_path, capsys):
     assert "v5" in report and "v2" in report
     # six runs of 300, 600 and 900 s (seeds 0-2): 1.00 h; the lcer-rm runs' 90% of it on the CPU
     assert "1.00 h in all, the longest 15.0 min" in report
-    assert "CPU time: 0.45 h in all (3 runs recorded it)." in report
+    assert "CPU time: 0.45 h in all (3 of the runs recorded it)." in report
     # per run: wall time 600 s = 0.17 h, 2.0 min per 1k steps, 15 s of it in 25 cluster
     # updates (0.60 s each), 60 s in evaluations and 6 s in checkpoints, 540 s of CPU time
     # (0.15 h); a run without updates has no cost per update, one without the harness's

@@ -121,7 +121,7 @@ def _report_text(
     if cpus:  # runs of an older lcer, or resumed from its checkpoints, did not record it
         lines[-1] += (
             f" CPU time: {sum(cpus) / 3600:.2f} h in all"
-            + ("" if len(cpus) == len(records) else f" ({len(cpus)} runs recorded it)")
+            + ("" if len(cpus) == len(records) else f" ({len(cpus)} of the runs recorded it)")
             + "."
         )
     if table_id:
