@@ -96,6 +96,12 @@ def _suite_info(folder: Path) -> dict:
     return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
 
 
+def _last_known(records: list[RunRecord], key: str) -> list[float]:
+    """``key`` of each run's last row, where the run recorded it."""
+    values = [r.rows[-1].get(key, math.nan) for r in records if r.rows]
+    return [value for value in values if value == value]
+
+
 def _report_text(
     records: list[RunRecord],
     suite: dict,
@@ -108,22 +114,17 @@ def _report_text(
     seeds = sorted({r.seed for r in records})
     lines = [f"# Report: {title}" + (f" ({suite['scale']} scale)" if "scale" in suite else "")]
     lines += ["", f"{len(records)} runs; seeds {seeds}."]
-    walls = [r.rows[-1].get("wall_time_s", float("nan")) for r in records if r.rows]
-    walls = [w for w in walls if w == w]
+    walls, cpus = (_last_known(records, key) for key in ("wall_time_s", "cpu_time_s"))
     if walls:
-        lines.append(
+        line = (
             f"Training time of the runs: {sum(walls) / 3600:.2f} h in all, the longest "
             f"{max(walls) / 60:.1f} min (wall time: a pause and a shared core's other work "
             "count in it)."
         )
-    cpus = [r.rows[-1].get("cpu_time_s", float("nan")) for r in records if r.rows]
-    cpus = [c for c in cpus if c == c]
-    if cpus:  # runs of an older lcer, or resumed from its checkpoints, did not record it
-        lines[-1] += (
-            f" CPU time: {sum(cpus) / 3600:.2f} h in all"
-            + ("" if len(cpus) == len(records) else f" ({len(cpus)} of the runs recorded it)")
-            + "."
-        )
+        if cpus:  # runs of an older lcer, or resumed from its checkpoints, did not record it
+            some = "" if len(cpus) == len(records) else f" ({len(cpus)} of the runs recorded it)"
+            line += f" CPU time: {sum(cpus) / 3600:.2f} h in all{some}."
+        lines.append(line)
     if table_id:
         lines.append(f"Reproduces thesis Table {table_id}.")
     if compute:
