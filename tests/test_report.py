@@ -300,37 +300,42 @@ def test_the_legend_sits_on_the_first_panel_with_curves(tmp_path, monkeypatch, r
 
 
 def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
-    # (agent label, algo, agent, seed): eval means at 1k and 2k, wall time at 2k, UTD
+    # (agent label, algo, agent, seed): eval means at 1k and 2k, wall and CPU time at 2k
+    # (NaN: not recorded, as by an older lcer), UTD
+    nan = float("nan")
     runs = [
-        ("crossq/sac", "crossq", "sac", 0, [100, 300], 3600.0, 1),
-        ("crossq/sac", "crossq", "sac", 1, [500, 1300], 7200.0, 1),
-        ("crossq/lcer-rm", "crossq", "lcer-rm", 0, [200, 600], 3600.0, 1),
-        ("crossq/lcer-rm", "crossq", "lcer-rm", 1, [400, 1000], 3600.0, 1),
-        ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, 20),
-        ("lcer-rm", "sac", "lcer-rm", 0, [300, 500], 9000.0, 20),
-        ("crossq/sac", "crossq", "sac", 2, [900, 900], 3600.0, 1),  # no lcer-rm seed 2 yet
-        ("sac", "sac", "sac", 0, [50, 60], 600.0, 1),  # UTD 1: no pair with lcer-rm's 20
+        ("crossq/sac", "crossq", "sac", 0, [100, 300], 3600.0, 1800.0, 1),
+        ("crossq/sac", "crossq", "sac", 1, [500, 1300], 7200.0, 1800.0, 1),
+        ("crossq/lcer-rm", "crossq", "lcer-rm", 0, [200, 600], 3600.0, 2700.0, 1),
+        ("crossq/lcer-rm", "crossq", "lcer-rm", 1, [400, 1000], 3600.0, 2700.0, 1),
+        ("sac-utd20", "sac", "sac-utd20", 0, [100, 200], 7200.0, nan, 20),
+        ("lcer-rm", "sac", "lcer-rm", 0, [300, 500], 9000.0, 4500.0, 20),
+        ("crossq/sac", "crossq", "sac", 2, [900, 900], 3600.0, 1800.0, 1),  # no lcer-rm s2 yet
+        ("sac", "sac", "sac", 0, [50, 60], 600.0, 600.0, 1),  # UTD 1: no pair with lcer-rm's 20
     ]
-    for label, algo, agent, seed, values, wall, utd in runs:
+    for label, algo, agent, seed, values, wall, cpu, utd in runs:
         path = tmp_path / f"Hopper-v5_{label.replace('/', '+')}_s{seed}"
         path.mkdir()
         meta = {"env": "Hopper-v5", "agent": agent, "algo": algo, "seed": seed}
         (path / "config.json").write_text(json.dumps(meta))
         for step, value in zip((1000, 2000), values, strict=True):
             row = {"timesteps": step, "eval_mean": value, "gradient_steps": utd * step}
-            RunDirectory(path).append_progress({**row, "wall_time_s": wall * step / 2000})
+            clocks = {"wall_time_s": wall * step / 2000, "cpu_time_s": cpu * step / 2000}
+            RunDirectory(path).append_progress({**row, **clocks})
     assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
     assert "**Hopper-v5, replay methods paired with their learner's uniform buffer at 2k**" in text
     # μ EMA = mean over seeds of 0.75 x_1k + 0.25 x_2k; crossq: (150 + 700) / 2 = 425 and
-    # (300 + 550) / 2 = 425, lcer-rm ahead on seed 0 only; time 1.5 h and 1 h
+    # (300 + 550) / 2 = 425, lcer-rm ahead on seed 0 only; every run of the pair has a CPU
+    # time: 0.5 h and 0.75 h (the wall times, 1.5 h and 1 h, would turn the ratio round)
     assert (
         "| crossq | 1 | crossq/sac | 425 (2) | crossq/lcer-rm | 425 (2) | 1.00 | 1 of 2 "
-        "| 1.50 | 1.00 | 0.67 |" in text
+        "| 0.50 | 0.75 | 1.50 | CPU |" in text
     )
+    # sac-utd20 has no CPU time: the pair falls back to wall times, 2 h and 2.5 h
     assert (
         "| sac | 20 | sac-utd20 | 125 (1) | lcer-rm | 350 (1) | 2.80 | 1 of 1 "
-        "| 2.00 | 2.50 | 1.25 |" in text
+        "| 2.00 | 2.50 | 1.25 | wall |" in text
     )
     # crossq/sac's seed 2 has no counterpart: named, and left out of the pair's cells
     assert "Not in a pair: crossq/sac seed 2 (the other side has not reached the step)." in text

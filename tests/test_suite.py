@@ -600,12 +600,16 @@ def test_suite_run_cores_names_a_bad_core_before_any_run(tmp_path, capsys):
     assert not list(out.glob("*/progress.csv"))  # nothing began
 
 
-def _fake_run(out: Path, name: str, walls: dict[int, float], checkpoint: int = 0) -> RunDirectory:
-    """A run directory as training leaves it: progress rows (step: wall time), a checkpoint."""
+def _fake_run(
+    out: Path, name: str, walls: dict[int, float], checkpoint: int = 0, cpu_share: float = 0.0
+) -> RunDirectory:
+    """A run directory as training leaves it: progress rows (step: wall time, and a CPU time
+    of ``cpu_share`` of it where that is not 0), a checkpoint."""
     run = RunDirectory(out / name)
     run.path.mkdir(parents=True)
     for step, wall in walls.items():
-        run.append_progress({"timesteps": step, "wall_time_s": wall, "eval_mean": 1.0})
+        row = {"timesteps": step, "wall_time_s": wall, "eval_mean": 1.0}
+        run.append_progress({**row, **({"cpu_time_s": wall * cpu_share} if cpu_share else {})})
     if checkpoint:
         (run.checkpoints_dir / f"step_{checkpoint:010d}").mkdir(parents=True)
     return run
@@ -637,14 +641,18 @@ def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsy
     env = "InvertedPendulum-v5"
     (out / "core1").mkdir(parents=True)
     (out / "core1" / "suite.json").write_text("{}")
-    _fake_run(out / "core1", f"{env}_lcer-rm_s0", {100: 10.0, 200: 20.0}, checkpoint=200)
+    # the lcer-rm run shared its core: half its wall time was its own CPU time
+    rows = {100: 1800.0, 200: 3600.0}
+    _fake_run(out / "core1", f"{env}_lcer-rm_s0", rows, checkpoint=200, cpu_share=0.5)
     _fake_run(out, f"{env}_sac_s1", {100: 10.0}, checkpoint=100)  # started again on top
     _fake_run(out / "core1", f"{env}_sac_s1", {100: 10.0, 200: 20.0, 300: 30.0})
     RunDirectory(out / "core1" / f"{env}_sac_s1").mark_finished({"timesteps": 300})
     statuses = {s.name: s for s in suite_status(suite, out=out)}
     nested = statuses[f"{env}_lcer-rm_s0"]
     assert (nested.state, nested.folder, nested.resume_step) == ("stopped", "core1", 200)
-    assert nested.remaining_s == pytest.approx(0.1 * 100)
+    assert nested.remaining_s == pytest.approx(18.0 * 100)
+    assert nested.cpu_time_s == pytest.approx(1800.0)
+    assert statuses[f"{env}_sac_s1"].cpu_time_s is None  # rows without it (an older lcer)
     assert (statuses[f"{env}_sac_s1"].state, statuses[f"{env}_sac_s1"].folder) == (
         "finished",
         "core1",
@@ -653,6 +661,7 @@ def test_suite_status_finds_the_runs_of_a_suite_folder_below_out(tmp_path, capsy
     assert cli_main(["suite", "status", str(suite), "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert f"core1/{env}_lcer-rm_s0" in printed
+    assert "1.00 h (CPU 0.50 h) so far" in printed
     assert "4 runs: 1 finished, 1 stopped, 2 pending" in printed
 
 

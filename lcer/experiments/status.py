@@ -34,6 +34,7 @@ class RunStatus:
     last_step: int = 0  # the last evaluated step
     resume_step: int = 0  # where a resume starts: the newest checkpoint (0: from the start)
     wall_time_s: float = 0.0  # training wall time of the rows so far
+    cpu_time_s: float | None = None  # the process's CPU time of them; None: not recorded
     rate_s: float | None = None  # wall seconds per step of a typical stretch (median_rate)
     error: str = ""  # why the last attempt failed
     remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
@@ -89,10 +90,12 @@ def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
     rows = _progress_rows(run)
     last = rows[-1] if rows else {}
     wall = float(last.get("wall_time_s", 0.0))  # empty in rows of older lcer versions
+    cpu = float(last.get("cpu_time_s", float("nan")))  # empty after resuming an older one
     status = replace(
         status,
         last_step=int(last.get("timesteps", 0)),
         wall_time_s=wall if wall == wall else 0.0,
+        cpu_time_s=cpu if cpu == cpu else None,
         rate_s=median_rate(rows),
         mismatch=job.mismatch(folder) or "",
     )
@@ -192,6 +195,8 @@ def format_status(statuses: list[RunStatus]) -> str:
             notes.append(f"checkpoint {status.resume_step}")
         if status.wall_time_s:
             hours = f"{status.wall_time_s / 3600:.2f} h"
+            if status.cpu_time_s is not None:  # below the wall time: a pause, a shared core
+                hours += f" (CPU {status.cpu_time_s / 3600:.2f} h)"
             notes.append(hours if status.state == "finished" else f"{hours} so far")
         if status.state != "finished":
             notes.append(

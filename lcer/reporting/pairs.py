@@ -5,8 +5,13 @@ The per-agent table leaves the reader to pair the rows. This table pairs them: p
 learner (with or without HER), the uniform-buffer agent against each other replay method of
 the same learner *at the same gradient-step schedule* (``sac-utd20`` against ``lcer-rm``, not
 ``sac`` at UTD 1), at one step, over the seeds both have, with the return ratio, the seeds on
-which the replay method is ahead and the wall-time ratio, so that "does LCER help this
+which the replay method is ahead and the time ratio, so that "does LCER help this
 learner, by how much, at what cost" is one row.
+
+The cost is the ratio of CPU times where every run of the pair recorded one (``cpu_time_s``),
+else of wall times. The two sides of a pair often shared their cores unevenly (a third queue
+on one core, a pause), and a wall time counts the neighbour's turns and the pause, a CPU time
+neither. The table says which clock each row used.
 """
 
 from __future__ import annotations
@@ -37,18 +42,28 @@ def _smoothed(run: RunRecord, step: int) -> float:
     return value
 
 
-def _cell(runs: list[RunRecord], step: int) -> tuple[float, int, float]:
-    """μ EMA over the runs (all at ``step``), their number, their mean wall time (s)."""
+def _cell(runs: list[RunRecord], step: int) -> tuple[float, int]:
+    """μ EMA over the runs (all at ``step``) and their number."""
     if not runs:
-        return math.nan, 0, math.nan
-    smoothed = float(np.mean([_smoothed(r, step) for r in runs]))
-    walls = [_wall_at(r, step) for r in runs]
-    return smoothed, len(runs), float(np.mean(walls))
+        return math.nan, 0
+    return float(np.mean([_smoothed(r, step) for r in runs])), len(runs)
 
 
-def _wall_at(run: RunRecord, step: int) -> float:
+def _clock_at(run: RunRecord, step: int, clock: str) -> float:
+    """The run's ``clock`` column (``cpu_time_s`` or ``wall_time_s``) in its row at ``step``."""
     row = run.row_at(step)
-    return math.nan if row is None else float(row.get("wall_time_s", math.nan))
+    return math.nan if row is None else float(row.get(clock, math.nan))
+
+
+def _costs(uniform: list[RunRecord], other: list[RunRecord], step: int) -> tuple[str, float, float]:
+    """(clock name, mean seconds per uniform run, per replay run) up to ``step``: CPU time
+    where every run of the pair has it, else wall time."""
+    if uniform and other:  # no seed in common: nothing to cost
+        for clock, name in (("cpu_time_s", "CPU"), ("wall_time_s", "wall")):
+            base, mine = ([_clock_at(r, step, clock) for r in runs] for runs in (uniform, other))
+            if not any(math.isnan(t) for t in (*base, *mine)):
+                return name, float(np.mean(base)), float(np.mean(mine))
+    return "-", math.nan, math.nan
 
 
 def _gradient_steps_per_step(runs: list[RunRecord]) -> str:
@@ -91,14 +106,16 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
                     # both sides reached the step with, and the others named below
                     uniform, other, left = _paired_seeds(mine, uniform_agent, other_agent, step)
                     unpaired |= left
-                    base, base_seeds, base_wall = _cell(uniform, step)
-                    value, seeds, wall = _cell(other, step)
+                    base, base_seeds = _cell(uniform, step)
+                    value, seeds = _cell(other, step)
+                    clock, base_time, other_time = _costs(uniform, other, step)
                     lines.append(
                         f"| {algo} | {rate} "
                         f"| {uniform_agent} | {_num(base)} ({base_seeds}) "
                         f"| {other_agent} | {_num(value)} ({seeds}) | {_ratio(value, base)} "
                         f"| {_seeds_ahead(uniform, other, step)} "
-                        f"| {_hours(base_wall)} | {_hours(wall)} | {_ratio(wall, base_wall)} |"
+                        f"| {_hours(base_time)} | {_hours(other_time)} "
+                        f"| {_ratio(other_time, base_time)} | {clock} |"
                     )
     if not lines:
         return []
@@ -106,13 +123,15 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
         f"**{env}, replay methods paired with their learner's uniform buffer at "
         f"{step / 1000:g}k** (the same learner and gradient-step schedule; μ EMA over the "
         "seeds that both runs of a pair reached the step with, their number in brackets; "
-        "wall time: mean per run up to that step; ahead: on how many of those seeds the "
+        "time: mean per run up to that step, in CPU time where every run of the pair "
+        "recorded it, else in wall time (clock); ahead: on how many of those seeds the "
         "replay method's μ EMA is above the uniform buffer's: a ratio of means can rest on "
         "one seed)",
         "",
         "| learner | gradient steps per env step | uniform | μ EMA (seeds) | replay method "
-        "| μ EMA (seeds) | replay / uniform | ahead | uniform: h | replay: h | time ratio |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| μ EMA (seeds) | replay / uniform | ahead | uniform: h | replay: h | time ratio "
+        "| clock |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     left_out = [f"{agent} seed {seed}" for agent, seed in sorted(unpaired)]
     note = (

@@ -197,14 +197,15 @@ def _run_times(records: list[RunRecord]) -> list[str]:
     lines = [
         "## Runs",
         "",
-        "Wall time of the run so far (training, evaluation and checkpoints; each run on one "
-        "core), and the share of it spent in the cluster update (LCER's k-means, NMER's "
-        "neighbour search, MBPO's model fits: Table 5.11's 'fit dynamics model', without "
-        "MBPO's rollouts), with the number of updates and their mean cost; then the shares "
-        "spent in evaluations and in writing checkpoints ('-': a run from an lcer that did not "
-        "time them). The CPU time (the process's, all its threads) does not count a pause or "
-        "the turns a neighbour on a shared core took; it is '-' for a run that resumed from a "
-        "checkpoint of an lcer that did not record it.",
+        "Wall time of the run so far (training, evaluation and checkpoints; a suite pins each"
+        " run to one core, which another run may have shared), and the share of it spent in "
+        "the cluster update (LCER's k-means, NMER's neighbour search, MBPO's model fits: "
+        "Table 5.11's 'fit dynamics model', without MBPO's rollouts), with the number of "
+        "updates and their mean cost; then the shares spent in evaluations and in writing "
+        "checkpoints ('-': a run from an lcer that did not time them). The CPU time (the "
+        "process's, all its threads) does not count a pause or the turns a neighbour on a "
+        "shared core took; it is '-' for a run that resumed from a checkpoint of an lcer that"
+        " did not record it.",
         "",
         "| env | agent | seed | steps | gradient steps | wall time: h | CPU time: h "
         "| per 1k steps: min | cluster updates | cluster update: s | per update: s "
