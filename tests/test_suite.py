@@ -687,6 +687,21 @@ def test_suite_status_estimates_from_a_runs_typical_stretch_not_its_slowed_ones(
     assert median_rate(rows) == pytest.approx(0.1)
 
 
+def test_suite_status_prefers_a_peers_steady_rate_to_a_first_row_with_the_warm_up(tmp_path):
+    """A run with a single row has only its wall time over its steps, which carries the
+    warm-up and compilation; a peer of its env and agent with a stretch between two
+    evaluations gives the steadier rate, and the single-row rate serves where none has one."""
+    suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    _fake_run(out, f"{env}_sac_s0", {100: 50.0, 200: 60.0, 300: 70.0}, checkpoint=300)
+    _fake_run(out, f"{env}_sac_s1", {100: 50.0}, checkpoint=100)  # 0.5 s a step, warm-up in
+    _fake_run(out, f"{env}_lcer-rm_s0", {100: 30.0}, checkpoint=100)  # no steady peer
+    statuses = {s.name: s for s in suite_status(suite, out=out)}
+    assert statuses[f"{env}_sac_s1"].remaining_s == pytest.approx(0.1 * 500)
+    assert statuses[f"{env}_lcer-rm_s0"].remaining_s == pytest.approx(0.3 * 500)
+    assert statuses[f"{env}_lcer-rm_s1"].remaining_s == pytest.approx(0.3 * 600)
+
+
 def test_suite_status_says_when_no_run_has_a_rate_to_estimate_from(tmp_path, capsys):
     suite, out = tiny_suite(tmp_path), tmp_path / "out"
     out.mkdir()

@@ -149,35 +149,49 @@ def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
 def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
     """Each job's state, in the suite's order, with the time it still needs on one core.
 
-    The rate is the run's own (:func:`median_rate`, or its wall time over its steps while it
-    has a single row), or for a run not begun the median of the rates of the folder's runs of
-    the same env and agent; a run still without one has ``remaining_s = None``. A run kept in a
-    suite folder below ``out`` (one suite per core) is found there. A running run goes on from
-    its last step, a stopped or failed one from its newest checkpoint. The estimate is that of
-    a machine as busy as in a run's typical stretch; stretches slowed by other work to come
-    make it err short."""
+    The rate is the run's own (:func:`median_rate`), else the median of the steady rates of
+    the folder's runs of the same env and agent, else, while it has a single row, its wall
+    time over its steps (which carries the warm-up and compilation, hence the last choice),
+    else the median of such rates of its peers; a run still without one has
+    ``remaining_s = None``. A run kept in a suite folder below ``out`` (one suite per core) is
+    found there. A running run goes on from its last step, a stopped or failed one from its
+    newest checkpoint. The estimate is that of a machine as busy as in a run's typical
+    stretch; stretches slowed by other work to come make it err short."""
     folders = suite_folders(out)
     statuses = [run_status(job, out, folders) for job in jobs]
 
-    def own_rate(status: RunStatus) -> float | None:
-        if status.rate_s is not None:
-            return status.rate_s
-        if status.last_step > 0 and status.wall_time_s > 0:
+    def first_row_rate(status: RunStatus) -> float | None:
+        if status.rate_s is None and status.last_step > 0 and status.wall_time_s > 0:
             return status.wall_time_s / status.last_step
         return None
 
-    pooled: dict[tuple[str, str], list[float]] = {}
+    steady: dict[tuple[str, str], list[float]] = {}
+    rough: dict[tuple[str, str], list[float]] = {}
     for status in statuses:
-        rate = own_rate(status)
-        if rate is not None:
-            pooled.setdefault((status.env, status.agent), []).append(rate)
+        key = (status.env, status.agent)
+        if status.rate_s is not None:
+            steady.setdefault(key, []).append(status.rate_s)
+        elif (rate := first_row_rate(status)) is not None:
+            rough.setdefault(key, []).append(rate)
+
+    def rate_of(status: RunStatus) -> float | None:
+        key = (status.env, status.agent)
+        for rate in (
+            status.rate_s,
+            statistics.median(steady[key]) if key in steady else None,
+            first_row_rate(status),
+            statistics.median(rough[key]) if key in rough else None,
+        ):
+            if rate is not None:
+                return float(rate)
+        return None
+
     estimated = []
     for status in statuses:
         if status.state == "finished":
             estimated.append(replace(status, remaining_s=0.0))
             continue
-        peers = pooled.get((status.env, status.agent))
-        rate = own_rate(status) or (float(statistics.median(peers)) if peers else None)
+        rate = rate_of(status)
         start = status.last_step if status.state == "running" else status.resume_step
         remaining = None if rate is None else rate * max(status.steps - start, 0)
         estimated.append(replace(status, remaining_s=remaining))
