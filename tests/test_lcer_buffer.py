@@ -282,18 +282,29 @@ def test_sample_cost_per_transition_does_not_grow_with_call_size(variant):
 
     buf = make(LCERReplayBuffer, variant=variant, n_clusters=50, buffer_size=20_000)
     fill(buf, 20_000, episode_len=500)
-    # The sizes alternate, so a busy neighbour slows both alike, and the minimum is kept:
-    # load only adds time. Unloaded the ratio is about 0.2 (rm) and 0.3 (cc).
-    times: dict[int, list[float]] = {256: [], 5120: []}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        for _ in range(7):
+
+    def ratio() -> float:
+        """Cost per transition of a 5 120 call over a 256 call. The sizes alternate, so a busy
+        neighbour slows both alike, and the minimum is kept: load only adds time."""
+        times: dict[int, list[float]] = {256: [], 5120: []}
+        for _ in range(9):
             for size in times:
                 start = time.perf_counter()
                 buf.sample(size)
                 times[size].append(time.perf_counter() - start)
-    per = {size: min(t) / size for size, t in times.items()}
-    assert per[5120] <= per[256] * 1.2
+        return (min(times[5120]) / 5120) / (min(times[256]) / 256)
+
+    # Unloaded the ratio is about 0.2 (rm) and 0.3 (cc), and 0.27-0.37 for cc beside a busy
+    # core. One CI run, beside two pinned training processes, read 1.35 for cc once, so three
+    # attempts are allowed: a cost that grows with the call size fails all three.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ratios = []
+        for _ in range(3):
+            ratios.append(ratio())
+            if ratios[-1] <= 1.2:
+                break
+    assert min(ratios) <= 1.2, ratios
 
 
 @pytest.mark.parametrize("variant", ["rm", "cc"])
