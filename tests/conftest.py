@@ -33,6 +33,12 @@ def _pin_parallel_worker() -> None:
     os.sched_setaffinity(0, share)
     for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[name] = str(len(share))
+    # numpy's OpenBLAS is loaded already (this module imports numpy) and read the variables
+    # before they were set: two of its threads on one core made a 5 120-row sample five times
+    # slower. threadpoolctl cuts the pools that are loaded; the variables serve the rest.
+    import threadpoolctl
+
+    threadpoolctl.threadpool_limits(limits=len(share))
 
 
 _pin_parallel_worker()
