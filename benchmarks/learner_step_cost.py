@@ -8,14 +8,17 @@ gradient steps is timed (median). The ratio LCER / uniform is the replay method'
 "30k steps" extrapolates the training part of a ``beyond-sac`` run (env steps, evaluation
 and the cluster updates come on top: about 10% for SAC, ``step_profile.py``).
 
-    python benchmarks/learner_step_cost.py [--framework sbx|sb3] [--repeats 15]
+    python benchmarks/learner_step_cost.py [--framework sbx|sb3] [--repeats 15] [--out NAME]
+
+The committed tables are ``--out sbx`` and ``--out sb3`` (``results/learner_step_cost_sbx.md``,
+``…_sb3.md``); without ``--out`` it only prints, so a spot check leaves them alone.
 """
 
 from __future__ import annotations
 
 import argparse
 
-from _common import RESULTS, feed, machine_line, median_time, record_stream
+from _common import feed, machine_line, median_time, print_and_write, record_stream, result_name
 from stable_baselines3.common.logger import configure
 
 from lcer.config import resolve_config
@@ -57,6 +60,9 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=50_000)
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--algos", default=",".join(LEARNERS))
+    parser.add_argument(
+        "--out", type=result_name, help="also write benchmarks/results/learner_step_cost_OUT.md"
+    )
     args = parser.parse_args()
     lines = [machine_line(), ""]
     data = record_stream(ENV, args.steps)
@@ -86,9 +92,7 @@ def main() -> None:
         f"LCER-RM / uniform per training call, {args.framework}: {ratios[low]:.2f} ({low}) to "
         f"{ratios[high]:.2f} ({high}) over {len(ratios)} learners",
     ]
-    text = "\n".join(lines) + "\n"
-    print(text)
-    (RESULTS / f"learner_step_cost_{args.framework}.md").write_text(text, encoding="utf-8")
+    print_and_write("\n".join(lines) + "\n", "learner_step_cost", args.out)
 
 
 if __name__ == "__main__":

@@ -687,6 +687,28 @@ def test_suite_status_estimates_from_a_runs_typical_stretch_not_its_slowed_ones(
     assert median_rate(rows) == pytest.approx(0.1)
 
 
+def test_suite_status_reads_the_newest_stretches_of_a_run_resumed_on_a_slower_machine(tmp_path):
+    """A run carried to another machine keeps the old machine's stretches in its rows; its
+    steps to come run at the new machine's rate, which its newest stretches measure."""
+    suite, out = tiny_suite(tmp_path, steps=6000), tmp_path / "out"
+    env = "InvertedPendulum-v5"
+    # 30 stretches of 100 steps at 0.1 s a step, then 10 at 0.4 s a step, one of them
+    # slowed tenfold by a test run beside it: the median over all 40 would read 0.1
+    walls, wall = {}, 5.0
+    for i in range(1, 42):
+        walls[100 * i] = wall
+        wall += 100 * (0.1 if i <= 30 else 4.0 if i == 35 else 0.4)
+    _fake_run(out, f"{env}_sac_s0", walls, checkpoint=4100)
+    stopped = {s.name: s for s in suite_status(suite, out=out)}[f"{env}_sac_s0"]
+    assert stopped.rate_s == pytest.approx(0.4)
+    assert stopped.remaining_s == pytest.approx(0.4 * (6000 - 4100))
+    rows = [{"timesteps": float(step), "wall_time_s": w} for step, w in walls.items()]
+    assert median_rate(rows, recent=40) == pytest.approx(0.1)
+    assert median_rate(rows, recent=1) == pytest.approx(0.4)
+    with pytest.raises(ValueError, match="recent must be at least 1 stretch, got 0"):
+        median_rate(rows, recent=0)
+
+
 def test_suite_status_prefers_a_peers_steady_rate_to_a_first_row_with_the_warm_up(tmp_path):
     """A run with a single row has only its wall time over its steps, which carries the
     warm-up and compilation; a peer of its env and agent with a stretch between two

@@ -35,7 +35,7 @@ class RunStatus:
     resume_step: int = 0  # where a resume starts: the newest checkpoint (0: from the start)
     wall_time_s: float = 0.0  # training wall time of the rows so far
     cpu_time_s: float | None = None  # the process's CPU time of them; None: not recorded
-    rate_s: float | None = None  # wall seconds per step of a typical stretch (median_rate)
+    rate_s: float | None = None  # wall seconds per step of a typical recent stretch (median_rate)
     error: str = ""  # why the last attempt failed
     remaining_s: float | None = None  # one core's time to finish; None: no rate measured yet
     folder: str = ""  # the suite folder below ``out`` that holds the run ("": ``out`` itself)
@@ -115,13 +115,21 @@ def _status_in(job: Job, folder: Path, out: Path) -> RunStatus:
     return replace(status, state=state, resume_step=resume_step, error=error)
 
 
-def median_rate(rows: list[dict[str, float]]) -> float | None:
-    """Wall seconds per step over the median stretch between two evaluation rows.
+RECENT_STRETCHES = 10  # the stretches between evaluations that the time-to-go rate reads
+
+
+def median_rate(rows: list[dict[str, float]], recent: int = RECENT_STRETCHES) -> float | None:
+    """Wall seconds per step over the median of the run's ``recent`` newest stretches between
+    two evaluation rows.
 
     A long run on a shared machine has stretches slowed by other work (a test run, a CI
-    run): its mean rate carries them into every estimate, its median stretch does not. The
-    stretch before the first row (warm-up, compilation) is left out. ``None`` with fewer
-    than two rows that carry a wall time."""
+    run): its mean rate carries them into every estimate, its median stretch does not. A run
+    resumed on another machine keeps the older machine's stretches in its rows; the steps to
+    come run where its newest ones did, so only those are read. The stretch before the first
+    row (warm-up, compilation) is left out. ``None`` with fewer than two rows that carry a
+    wall time."""
+    if recent < 1:
+        raise ValueError(f"recent must be at least 1 stretch, got {recent}")
     nan = float("nan")
     walls = [(row.get("timesteps", nan), row.get("wall_time_s", nan)) for row in rows]
     points = [(float(step), float(wall)) for step, wall in walls if step == step and wall == wall]
@@ -130,7 +138,7 @@ def median_rate(rows: list[dict[str, float]]) -> float | None:
         for (step_before, wall_before), (step, wall) in pairwise(points)
         if step > step_before and wall > wall_before
     ]
-    return float(statistics.median(rates)) if rates else None
+    return float(statistics.median(rates[-recent:])) if rates else None
 
 
 def _progress_rows(run: RunDirectory, tries: int = 3) -> list[dict[str, float]]:
@@ -155,7 +163,7 @@ def job_statuses(jobs: list[Job], out: str | Path) -> list[RunStatus]:
     else the median of such rates of its peers; a run still without one has
     ``remaining_s = None``. A run kept in a suite folder below ``out`` (one suite per core) is
     found there. A running run goes on from its last step, a stopped or failed one from its
-    newest checkpoint. The estimate is that of a machine as busy as in a run's typical
+    newest checkpoint. The estimate is that of a machine as busy as in a run's typical recent
     stretch; stretches slowed by other work to come make it err short."""
     folders = suite_folders(out)
     statuses = [run_status(job, out, folders) for job in jobs]
