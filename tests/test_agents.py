@@ -32,14 +32,14 @@ def _agent(framework, cls, kwargs, env="InvertedPendulum-v5", **extra):
 
 @pytest.mark.parametrize("framework", FRAMEWORKS)
 @pytest.mark.parametrize("name,cls,kwargs", BUFFERS, ids=[b[0] for b in BUFFERS])
-def test_learn_2000_steps_on_inverted_pendulum(framework, name, cls, kwargs):
+def test_learn_1000_steps_on_inverted_pendulum(framework, name, cls, kwargs):
     model = _agent(framework, cls, kwargs, gradient_steps=2)
-    model.learn(2_000)
+    model.learn(1_000)
     buf = model.replay_buffer
     assert isinstance(buf, cls)
     assert buf.termination_fn is inverted_pendulum  # discovered from the agent's env
     assert buf.ready and buf.n_cluster_updates > 10
-    assert model.num_timesteps == 2_000
+    assert model.num_timesteps == 1_000
     samples = buf.sample(512)
     assert np.isfinite(samples.observations.numpy()).all()
     action, _ = model.predict(np.zeros(4), deterministic=True)

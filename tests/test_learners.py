@@ -44,17 +44,18 @@ def steps_per_call(algo):
 
 
 @pytest.mark.parametrize("algo,agent,framework", PAIRS)
-def test_every_supported_pair_learns_300_steps(tmp_path, algo, agent, framework):
-    settings = {**TINY_RUN, "eval_every": 300, "checkpoint_every": 300}
+def test_every_supported_pair_learns_100_steps(tmp_path, algo, agent, framework):
+    """100 counted steps after the 100 of warm-up: 35 pairs at UTD 10-20 (300 steps cost the
+    suite about 12 CPU-minutes, mostly SB3's gradient steps, for the same checks)."""
     result = train(
-        FLAT, agent, steps=300, out=tmp_path, progress=False, framework=framework, algo=algo,
-        **settings,
+        FLAT, agent, steps=100, out=tmp_path, progress=False, framework=framework, algo=algo,
+        **TINY_RUN,
     )  # fmt: skip
     (row,) = result.rows
-    assert row["timesteps"] == 300 and row["env_steps"] == 400
+    assert row["timesteps"] == 100 and row["env_steps"] == 200
     # the pair's schedule: the learner's own UTD, else the method's (SB3 starts a step late)
     utd = LEARNERS[algo].utd or resolve_config(FLAT, agent, {"algo": "sac"}).gradient_steps
-    assert row["gradient_steps"] == 299 * utd
+    assert row["gradient_steps"] == 99 * utd
     assert np.isfinite(row["eval_mean"])
     assert result.run_dir.name == f"{FLAT}_{algo}+{agent}_s0"
     model_class = load(LEARNERS[algo].classes[framework])
