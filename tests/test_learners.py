@@ -45,8 +45,8 @@ def steps_per_call(algo):
 
 @pytest.mark.parametrize("algo,agent,framework", PAIRS)
 def test_every_supported_pair_learns_100_steps(tmp_path, algo, agent, framework):
-    """100 counted steps after the 100 of warm-up: 35 pairs at UTD 10-20 (300 steps cost the
-    suite about 12 CPU-minutes, mostly SB3's gradient steps, for the same checks)."""
+    """100 counted steps after the 100 of warm-up, at each pair's UTD (10-20): the same checks
+    as 300 steps, at which the 7 slowest pairs took 34-58 s each (SB3's gradient steps)."""
     result = train(
         FLAT, agent, steps=100, out=tmp_path, progress=False, framework=framework, algo=algo,
         **TINY_RUN,
