@@ -1,7 +1,10 @@
 """The pinned worker pool: jobs run on their own cores, a rerun reuses finished runs, and a
 failing job is reported without stopping the others."""
 
+import ast
 import os
+import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -85,3 +88,66 @@ def test_a_core_this_process_may_not_use_is_refused_by_number():
         run_jobs([WhereJob()], "unused", cores=[min(allowed), taken])
     with pytest.raises(ValueError, match="at least one core"):
         usable_cores([])
+
+
+@dataclass(frozen=True)
+class CallerJob(Job):
+    """Reports what its worker started with: the caller's directory and environment, and
+    whether the module it names in ``imports`` was imported before it ran."""
+
+    env: str = "caller"
+    agent: str = "view"
+    seed: int = 0
+
+    @property
+    def imports(self) -> tuple[str, ...]:
+        return ("xml.dom.minidom",)  # imported by nothing else here
+
+    def check(self) -> None:
+        pass
+
+    def run(self, out: str | Path) -> Rows:
+        return [
+            {
+                "cwd": os.getcwd(),
+                "mark": os.environ.get("LCER_CALLER_MARK"),
+                "preloaded": "xml.dom.minidom" in sys.modules,
+                "forked_by_the_caller": os.getppid() == int(os.environ["LCER_CALLER_PID"]),
+            }
+        ]
+
+    def mismatch(self, out: str | Path) -> str | None:
+        return None
+
+
+CALLER = """
+import os, sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from test_runner import CallerJob
+from lcer.experiments.runner import run_jobs
+os.environ["LCER_CALLER_PID"] = str(os.getpid())
+print(run_jobs([CallerJob(seed=0)], {out!r}, workers=1)[0].rows[0])
+os.environ["LCER_CALLER_MARK"] = "set after the first pool"
+os.chdir({here!r})
+print(run_jobs([CallerJob(seed=1)], {out!r}, workers=1)[0].rows[0])
+"""
+
+
+def test_workers_fork_from_a_server_with_the_jobs_imports_and_take_the_callers_state(tmp_path):
+    """A fresh interpreter per job spent about 10 s importing the training stack: workers
+    fork from one server that imported it, yet each starts where the caller stands now."""
+    here = tmp_path / "here"
+    here.mkdir()
+    script = CALLER.format(tests=str(Path(__file__).parent), out=str(tmp_path), here=str(here))
+    done = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True
+    )
+    first, second = (ast.literal_eval(line) for line in done.stdout.splitlines()[-2:])
+    assert first == {
+        "cwd": os.getcwd(),
+        "mark": None,
+        "preloaded": True,
+        "forked_by_the_caller": False,
+    }
+    assert second == {**first, "cwd": str(here), "mark": "set after the first pool"}

@@ -238,8 +238,7 @@ def lock_is_free(run_dir: Path) -> bool:
 @pytest.mark.parametrize("stop", ["Ctrl-C to the group", "SIGTERM to the suite alone"])
 def test_an_interrupted_suite_resumes_without_repeating_finished_runs(tmp_path, stop):
     suite, out = tiny_suite(tmp_path, steps=600), tmp_path / "out"
-    # seed 0 alone: one finished run and one stopped are all the resume needs (each run is a
-    # fresh process with about 4.5 s of imports; with both seeds a variant took 60 s, now 42)
+    # seed 0 alone: one finished run and one stopped are all the resume needs
     command = [*LCER, "suite", "run", str(suite), "--out", str(out), "--workers", "1"]
     command += ["--seeds", "0"]
     stderr = (tmp_path / "stderr.txt").open("w")

@@ -27,6 +27,9 @@ Rows = list[dict[str, float]]
 
 # compute-time methods (Table 5.11's rows): buffer family and keywords, from the registry
 COMPUTE_TIME_SETTINGS = ("budget_s", "update_every")
+# what a training run imports beyond lcer.training, by framework: torch's optimizers import
+# torch._dynamo on first use (about 3 s), SBX imports JAX, flax and TFP (about 5 s)
+FRAMEWORK_IMPORTS = {"sb3": ("torch._dynamo",), "sbx": ("sbx",)}
 
 
 class Job(ABC):
@@ -50,6 +53,12 @@ class Job(ABC):
 
     def is_finished(self, out: str | Path) -> bool:
         return (Path(out) / self.name / "state.json").is_file()
+
+    @property
+    def imports(self) -> tuple[str, ...]:
+        """The modules ``run`` imports, slow to import: a pool imports them once for all
+        its workers (``lcer.experiments.runner.worker_context``)."""
+        return ()
 
     @abstractmethod
     def mismatch(self, out: str | Path) -> str | None:
@@ -81,6 +90,14 @@ class TrainJob(Job):
                 f"{self.name}: checkpoints {off} are not multiples of eval_every "
                 f"({config.eval_every}); set eval_every in the suite's settings"
             )
+
+    @property
+    def imports(self) -> tuple[str, ...]:
+        try:
+            framework = self.config().framework
+        except ValueError:  # the run names the problem, as its own failure
+            framework = ""
+        return ("lcer.training", "lcer.clustering", *FRAMEWORK_IMPORTS.get(framework, ()))
 
     def config(self) -> RunConfig:
         from lcer.config import resolve_config
@@ -148,6 +165,10 @@ class ComputeTimeJob(Job):
                 f"known: {', '.join(COMPUTE_TIME_SETTINGS)}"
             )
         check_env_id(self.env)
+
+    @property
+    def imports(self) -> tuple[str, ...]:
+        return ("lcer.buffers.lcer", "lcer.buffers.nmer")
 
     def mismatch(self, out: str | Path) -> str | None:
         from lcer.config import differences

@@ -37,6 +37,7 @@ __all__ = [
     "record_failure",
     "run_jobs",
     "usable_cores",
+    "worker_context",
 ]
 
 
@@ -103,10 +104,11 @@ def pin_to_cores(cores: list[int]) -> None:
     """This process on ``cores``, with BLAS / OpenMP / torch pools of that many threads.
 
     A thread keeps the affinity it was started with, so this must come before JAX or torch
-    start their pools. numpy is loaded by then (``lcer train``'s settings, or unpickling a
-    suite's job), and its OpenBLAS threads, started before the pin, may run elsewhere: they
-    are cut to the new count in place (threadpoolctl), so they stay idle. Thread counts do not
-    change the numbers (``tests/test_stream_replay.py``)."""
+    start their pools. In ``lcer train --cores`` numpy is loaded by then (its settings), and
+    its OpenBLAS threads, started before the pin, may run elsewhere: they are cut to the new
+    count in place (threadpoolctl), so they stay idle. A suite's worker is forked with one
+    thread, so every thread it starts stays on ``cores``. Thread counts do not change the
+    numbers (``tests/test_stream_replay.py``)."""
     import threadpoolctl
 
     os.sched_setaffinity(0, set(cores))
@@ -114,10 +116,33 @@ def pin_to_cores(cores: list[int]) -> None:
     threadpoolctl.threadpool_limits(limits=len(cores))
 
 
-def _job_process(job: Job, out: str, share: list[int], conn: Connection) -> None:
-    """A worker: pinned to ``share``, runs one job and sends back ``(rows, error)``. Ctrl-C
-    reaches the whole process group; the suite stops its workers itself (SIGTERM), once."""
+def worker_context(imports: list[str]) -> Any:
+    """Workers forked from a server that has imported ``imports`` once.
+
+    A fresh interpreter spends about 10 s of a core importing torch, SB3 and scikit-learn
+    (more with JAX), longer than a short job trains; forked, each further worker starts at
+    once. The server imports but computes nothing, so it starts no JAX, torch or OpenMP
+    thread pool, and a forked worker pins itself before any pool starts, as a spawned one
+    did. The server lives as long as this process and keeps the imports of the first pool
+    that started it. A worker takes the caller's working directory and environment as they
+    are at its start (``_job_process``); a setting a library reads only on import
+    (``JAX_PLATFORMS``, say) is read at the server's start."""
+    context = mp.get_context("forkserver")
+    context.set_forkserver_preload(imports)  # a module not installed is skipped
+    return context
+
+
+def _job_process(
+    job: Job, out: str, share: list[int], conn: Connection, caller: tuple[str, dict[str, str]]
+) -> None:
+    """A worker: in the caller's working directory and environment, pinned to ``share``, runs
+    one job and sends back ``(rows, error)``. Ctrl-C reaches the whole process group; the
+    suite stops its workers itself (SIGTERM), once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    cwd, environ = caller
+    os.chdir(cwd)
+    os.environ.clear()
+    os.environ.update(environ)
     pin_to_cores(share)
     try:
         conn.send(execute(job, out))
@@ -158,7 +183,8 @@ def run_jobs(
     of every usable core), finished runs skipped; one ``Outcome`` per job, in the order of
     ``jobs``.
 
-    Each job runs in a fresh process (spawned, so no JAX or torch thread pool is inherited).
+    Each job runs in a fresh process (forked from a server that has only imported the
+    training stack, so no JAX or torch thread pool is inherited: ``worker_context``).
     A job that raises, and a worker that dies (SIGKILL, out of memory), fail that job alone:
     its error goes into its ``Outcome`` and its run directory's ``error.txt``, and the other
     jobs go on. A rerun resumes exactly the jobs that did not finish.
@@ -178,7 +204,7 @@ def run_jobs(
             pending.append(i)
     workers = min(workers or len(cores), len(cores), max(len(pending), 1))
     free = core_shares(cores, workers)
-    context = mp.get_context("spawn")
+    context = worker_context(sorted({name for i in pending for name in jobs[i].imports}))
     running: dict[Connection, tuple[int, Any, list[int]]] = {}
     try:
         while pending or running:
@@ -186,7 +212,8 @@ def run_jobs(
                 i, share = pending.pop(0), free.pop(0)
                 receiver, sender = context.Pipe(duplex=False)
                 process = context.Process(
-                    target=_job_process, args=(jobs[i], str(out), share, sender)
+                    target=_job_process,
+                    args=(jobs[i], str(out), share, sender, (os.getcwd(), dict(os.environ))),
                 )
                 process.start()
                 sender.close()  # the child's end: EOF here once the child is gone
