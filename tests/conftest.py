@@ -60,6 +60,20 @@ def _share_jax_compilations() -> None:
 
 _share_jax_compilations()  # before any test module imports JAX
 
+
+def _keep_sb3_logs_in_the_session() -> None:
+    """SB3's ``learn`` without a logger of its own (the drop-in agents' tests) makes an empty
+    ``SB3-<time>`` folder in the system's temporary folder on every call, and those stayed;
+    ``SB3_LOGDIR`` puts them all in one folder, removed with the session."""
+    if "SB3_LOGDIR" in os.environ:
+        return
+    folder = tempfile.mkdtemp(prefix="lcer-tests-sb3-logs-")
+    os.environ["SB3_LOGDIR"] = folder
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+
+
+_keep_sb3_logs_in_the_session()
+
 # the modules whose tests train several runs or start subprocesses, a minute or more each:
 # under pytest-xdist they go first, so that no worker is left with one of them at the end
 HEAVY_FIRST = ("test_suite.py", "test_learners.py", "test_train_cli.py", "test_exact_resume.py")
