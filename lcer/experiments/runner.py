@@ -125,7 +125,7 @@ def worker_context(imports: list[str]) -> Any:
     thread pool, and a forked worker pins itself before any pool starts, as a spawned one
     did. The server lives as long as this process and keeps the imports of the first pool
     that started it. A worker takes the caller's working directory and environment as they
-    are at its start (``_job_process``); a setting a library reads only on import
+    are at its start (``_job_process``), but a setting a library reads only on import
     (``JAX_PLATFORMS``, say) is read at the server's start."""
     context = mp.get_context("forkserver")
     context.set_forkserver_preload(imports)  # a module not installed is skipped
@@ -133,15 +133,17 @@ def worker_context(imports: list[str]) -> Any:
 
 
 def _job_process(
-    job: Job, out: str, share: list[int], conn: Connection, caller: tuple[str, dict[str, str]]
+    job: Job, out: str, share: list[int], conn: Connection, environ: dict[str, str]
 ) -> None:
-    """A worker: in the caller's working directory and environment, pinned to ``share``, runs
-    one job and sends back ``(rows, error)``. Ctrl-C reaches the whole process group; the
-    suite stops its workers itself (SIGTERM), once."""
+    """A worker: with the caller's environment, pinned to ``share``, runs one job and sends
+    back ``(rows, error)``. Ctrl-C reaches the whole process group; the suite stops its
+    workers itself (SIGTERM), once.
+
+    multiprocessing gives a forked worker the caller's working directory and ``sys.path``,
+    not its environment. The caller's variables are set over the server's; those that the
+    server's imports added (``KMP_INIT_AT_FORK``, say) stay, as a fresh interpreter's own
+    imports would have set them."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    cwd, environ = caller
-    os.chdir(cwd)
-    os.environ.clear()
     os.environ.update(environ)
     pin_to_cores(share)
     try:
@@ -213,7 +215,7 @@ def run_jobs(
                 receiver, sender = context.Pipe(duplex=False)
                 process = context.Process(
                     target=_job_process,
-                    args=(jobs[i], str(out), share, sender, (os.getcwd(), dict(os.environ))),
+                    args=(jobs[i], str(out), share, sender, dict(os.environ)),
                 )
                 process.start()
                 sender.close()  # the child's end: EOF here once the child is gone
