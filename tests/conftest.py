@@ -44,18 +44,25 @@ def _pin_parallel_worker() -> None:
 _pin_parallel_worker()
 
 
+def _session_folder(variable: str, prefix: str) -> bool:
+    """Point ``variable`` at a new temporary folder removed at exit, unless it is set already
+    (a pytest-xdist worker inherits its session's); whether this process made it."""
+    if variable in os.environ:
+        return False
+    folder = tempfile.mkdtemp(prefix=prefix)
+    os.environ[variable] = folder
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    return True
+
+
 def _share_jax_compilations() -> None:
     """One persistent JAX compilation cache for this test session, its pytest-xdist workers
     and the ``lcer`` processes the tests start: most training tests compile the same tiny
     SBX updates, and a cache hit loads in milliseconds what takes 3-9 s to compile. The folder
     is new for each session (made by the first process, inherited by the workers through the
     environment) and removed with it, so no test leans on what an earlier session left."""
-    if "JAX_COMPILATION_CACHE_DIR" in os.environ:
-        return
-    folder = tempfile.mkdtemp(prefix="lcer-tests-jax-cache-")
-    os.environ["JAX_COMPILATION_CACHE_DIR"] = folder
-    os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
-    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    if _session_folder("JAX_COMPILATION_CACHE_DIR", "lcer-tests-jax-cache-"):
+        os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.5"
 
 
 _share_jax_compilations()  # before any test module imports JAX
@@ -65,11 +72,7 @@ def _keep_sb3_logs_in_the_session() -> None:
     """SB3's ``learn`` without a logger of its own (the drop-in agents' tests) makes an empty
     ``SB3-<time>`` folder in the system's temporary folder on every call, and those stayed;
     ``SB3_LOGDIR`` puts them all in one folder, removed with the session."""
-    if "SB3_LOGDIR" in os.environ:
-        return
-    folder = tempfile.mkdtemp(prefix="lcer-tests-sb3-logs-")
-    os.environ["SB3_LOGDIR"] = folder
-    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    _session_folder("SB3_LOGDIR", "lcer-tests-sb3-logs-")
 
 
 _keep_sb3_logs_in_the_session()

@@ -53,23 +53,27 @@ def test_core_shares_split_disjointly():
     assert core_shares([0, 1], 2) == [[0], [1]]
 
 
+class ProbeJob(Job):
+    """A job that trains nothing and reports what its worker process sees."""
+
+    def check(self) -> None:
+        pass
+
+    def mismatch(self, out: str | Path) -> str | None:
+        return None
+
+
 @dataclass(frozen=True)
-class WhereJob(Job):
+class WhereJob(ProbeJob):
     """Reports the cores and thread budget its worker process was given."""
 
     env: str = "where"
     agent: str = "cores"
     seed: int = 0
 
-    def check(self) -> None:
-        pass
-
     def run(self, out: str | Path) -> Rows:
         threads = os.environ["OMP_NUM_THREADS"]
         return [{"cores": sorted(os.sched_getaffinity(0)), "threads": threads}]
-
-    def mismatch(self, out: str | Path) -> str | None:
-        return None
 
 
 def test_cores_keep_the_workers_on_those_cores(tmp_path):
@@ -91,7 +95,7 @@ def test_a_core_this_process_may_not_use_is_refused_by_number():
 
 
 @dataclass(frozen=True)
-class CallerJob(Job):
+class CallerJob(ProbeJob):
     """Reports what its worker started with: the caller's directory and environment, and
     whether the module it names in ``imports`` was imported before it ran."""
 
@@ -103,9 +107,6 @@ class CallerJob(Job):
     def imports(self) -> tuple[str, ...]:
         return ("xml.dom.minidom",)  # imported by nothing else here
 
-    def check(self) -> None:
-        pass
-
     def run(self, out: str | Path) -> Rows:
         return [
             {
@@ -115,9 +116,6 @@ class CallerJob(Job):
                 "forked_by_the_caller": os.getppid() == int(os.environ["LCER_CALLER_PID"]),
             }
         ]
-
-    def mismatch(self, out: str | Path) -> str | None:
-        return None
 
 
 CALLER = """

@@ -17,6 +17,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
+from multiprocessing.context import ForkServerContext
 from pathlib import Path
 from typing import Any, cast
 
@@ -116,7 +117,7 @@ def pin_to_cores(cores: list[int]) -> None:
     threadpoolctl.threadpool_limits(limits=len(cores))
 
 
-def worker_context(imports: list[str]) -> Any:
+def worker_context(imports: list[str]) -> ForkServerContext:
     """Workers forked from a server that has imported ``imports`` once.
 
     A fresh interpreter spends about 10 s of a core importing torch, SB3 and scikit-learn
