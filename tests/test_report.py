@@ -350,6 +350,24 @@ def test_runs_of_several_learners_get_a_pair_table_computed_by_hand(tmp_path):
     assert "| 3 of 3 |" in single_text  # lcer-rm's curves lie above sac's on every seed
 
 
+def test_a_cell_that_rounds_to_zero_from_below_reads_0(tmp_path):
+    """Two seeds at -3.0 and 2.2 (sac), -1.0 and 0.2 (lcer-rm): both means are -0.4, which
+    Python's format prints as "-0"; the cell table and the pair table print 0."""
+    for agent, values in (("sac", [-3.0, 2.2]), ("lcer-rm", [-1.0, 0.2])):
+        for seed, value in enumerate(values):
+            path = tmp_path / f"Hopper-v5_{agent}_s{seed}"
+            path.mkdir()
+            meta = {"env": "Hopper-v5", "agent": agent, "seed": seed}
+            (path / "config.json").write_text(json.dumps(meta))
+            row = {"timesteps": 1000, "eval_mean": value, "gradient_steps": 1000}
+            RunDirectory(path).append_progress({**row, "wall_time_s": 60.0})
+    assert main(["report", str(tmp_path), "--out", str(tmp_path / "rep")]) == 0
+    text = (tmp_path / "rep" / "report.md").read_text()
+    assert "| sac | 0 | 0 | 3 |" in text and "| lcer-rm | 0 | 0 | 1 |" in text  # μ EMA, μ, IQR
+    assert "| sac | 1 | sac | 0 (2) | lcer-rm | 0 (2) |" in text
+    assert "| -0 " not in text and "-0 (" not in text
+
+
 def test_a_report_keeps_its_finished_runs_and_rebuilds_without_the_results_folder(tmp_path):
     results, report = tmp_path / "results", tmp_path / "rep"
     write_runs(results)

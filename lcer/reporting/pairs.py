@@ -23,6 +23,7 @@ import numpy as np
 from lcer.learners import split_run_label
 from lcer.presets import parse_agent
 from lcer.reporting.collect import RunRecord
+from lcer.reporting.stats import whole
 
 UNIFORM = "sac"  # the replay method of SB3's uniform buffer (lcer.registry)
 
@@ -111,8 +112,8 @@ def pair_table(records: list[RunRecord], env: str, step: int, agents: list[str])
                     clock, base_time, other_time = _costs(uniform, other, step)
                     lines.append(
                         f"| {algo} | {rate} "
-                        f"| {uniform_agent} | {_num(base)} ({base_seeds}) "
-                        f"| {other_agent} | {_num(value)} ({seeds}) | {_ratio(value, base)} "
+                        f"| {uniform_agent} | {whole(base)} ({base_seeds}) "
+                        f"| {other_agent} | {whole(value)} ({seeds}) | {_ratio(value, base)} "
                         f"| {_seeds_ahead(uniform, other, step)} "
                         f"| {_hours(base_time)} | {_hours(other_time)} "
                         f"| {_ratio(other_time, base_time)} | {clock} |"
@@ -171,10 +172,6 @@ def _seeds_ahead(uniform: list[RunRecord], other: list[RunRecord], step: int) ->
     pairs = zip(uniform, other, strict=True)
     ahead = sum(_smoothed(o, step) > _smoothed(u, step) for u, o in pairs)
     return f"{ahead} of {len(uniform)}"
-
-
-def _num(value: float) -> str:
-    return "-" if value != value else f"{value:.0f}"
 
 
 def _hours(seconds: float) -> str:

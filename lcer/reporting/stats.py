@@ -9,6 +9,15 @@ import numpy as np
 SMOOTHING = 0.75  # the thesis' exponential smoothing factor of its learning-curve figures
 
 
+def whole(value: float) -> str:
+    """A table's whole number: ``-`` for NaN (no value yet), and ``0``, not ``-0``, for a
+    value that rounds to zero from below (a mean of −0.4 over seeds is no negative cell)."""
+    if value != value:
+        return "-"
+    text = f"{value:.0f}"
+    return "0" if text == "-0" else text
+
+
 def mean_iqr(values: Sequence[float]) -> tuple[float, float]:
     """Mean and interquartile range (q75 - q25, linear interpolation) of ``values``."""
     data = np.asarray(values, dtype=float)

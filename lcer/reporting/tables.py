@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from lcer.reporting.collect import RunRecord
-from lcer.reporting.stats import mean_iqr
+from lcer.reporting.stats import mean_iqr, whole
 from lcer.reporting.thesis import thesis_value
 
 
@@ -150,9 +150,9 @@ def _metric(records: list[RunRecord]) -> str:
 
 
 def _fmt(value: float, metric: str) -> str:
-    if value != value:
-        return "-"
-    return f"{value:.2f}" if metric == "seconds" else f"{value:.0f}"
+    if metric == "seconds" and value == value:
+        return f"{value:.2f}"
+    return whole(value)
 
 
 def _k(step: int) -> str:
